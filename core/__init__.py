@@ -1,0 +1,29 @@
+"""novelmap: novelty-driven data collection with drones.
+
+Plugins implement the interfaces in ``novelmap.interfaces`` and register
+through the hooks in ``novelmap.hookspecs``; ``novelmap.run`` runs a pipeline.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+
+from novelmap.hookspecs import hookimpl
+
+try:
+    __version__ = version("novelmap")
+except PackageNotFoundError:  # running from a source tree without installing
+    __version__ = "0+unknown"
+
+
+def run(config, *, out=None, overrides=(), progress=False):
+    """Run a pipeline from a config file path, a dict or a ``PipelineConfig``.
+
+    Returns the ``RunResult`` (per-mission metrics and the run directory).
+    """
+    from novelmap.pipeline import run_pipeline
+
+    return run_pipeline(config, out=out, overrides=overrides, progress=progress)
+
+
+__all__ = ["__version__", "hookimpl", "run"]

@@ -1,0 +1,236 @@
+"""The four interfaces every plugin implements, and the small values they exchange.
+
+Conventions (see ``docs/architecture.md``):
+
+* Grid coordinates are ``(row, col)``, row 0 at the top (north). Where an order
+  of directions is needed it is N, E, S, W.
+* Images are float32, bands last ``(H, W, C)``, scaled to ``[0, 1]`` by the world.
+* Labels are integer class ids ``(H, W)``; ``World.ignore_index`` marks pixels
+  that losses and metrics skip.
+* Novelty: **higher is more novel**. Metrics treat novel (unseen-class) samples
+  as the positive class.
+* Every random choice takes a seed or a ``numpy.random.Generator`` handed in by
+  the pipeline; no plugin touches global random state.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from novelmap.grid import Grid
+
+
+class Cell(NamedTuple):
+    """A grid cell, ``(row, col)``, row 0 at the top."""
+
+    row: int
+    col: int
+
+
+# Unit steps N, E, S, W as (d_row, d_col); the order is the tie-break order.
+DIRECTIONS: tuple[Cell, ...] = (Cell(-1, 0), Cell(0, 1), Cell(1, 0), Cell(0, -1))
+
+
+@dataclass(frozen=True, eq=False)
+class MapData:
+    """One orthomosaic at one point in time.
+
+    ``image`` is ``(H, W, C)`` float32 in ``[0, 1]``; ``labels`` is ``(H, W)``
+    integer class ids with the world's ignore index where nothing is known.
+    """
+
+    image: np.ndarray
+    labels: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.image.shape[0]), int(self.image.shape[1])
+
+    @property
+    def bands(self) -> int:
+        return int(self.image.shape[2])
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """What the drone flies over and what the segmenter is judged on.
+
+    ``survey`` is the map the missions fly and mIoU is measured on.
+    ``calibration`` is the same site at another point in time; the novelty
+    thresholds alpha and beta are its quartiles. ``test`` is an optional
+    held-out map for evaluation.
+    """
+
+    survey: MapData
+    class_names: tuple[str, ...]
+    ignore_index: int = 255
+    calibration: MapData | None = None
+    test: MapData | None = None
+    band_names: tuple[str, ...] = ()
+    name: str = "world"
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.class_names)
+
+
+class WorldSource(ABC):
+    """A world plugin: its parameters go to ``__init__``, ``load`` builds the world."""
+
+    @abstractmethod
+    def load(self) -> World:
+        """Read or generate the maps. Raise ``novelmap.errors.UserError`` on bad input."""
+
+
+EpochCallback = Callable[[int, float], None]
+"""Called by ``Segmenter.fit`` after each epoch with ``(epoch, loss)``."""
+
+
+class Segmenter(ABC):
+    """A semantic segmenter for grid-cell images.
+
+    Parameters go to ``__init__`` (scikit-learn style); ``fit`` learns from a
+    labelled pool. Calling ``fit`` again retrains; whether it starts from the
+    current weights (warm start) is the plugin's own parameter.
+    """
+
+    #: Name of the default layer ``embed`` uses; estimators may ask for another.
+    default_layer: str = "features"
+
+    @abstractmethod
+    def fit(
+        self,
+        images: np.ndarray,
+        labels: np.ndarray,
+        *,
+        n_classes: int,
+        ignore_index: int,
+        seed: int,
+        on_epoch: EpochCallback | None = None,
+    ) -> Segmenter:
+        """Train on ``images`` ``(N, H, W, C)`` and ``labels`` ``(N, H, W)``; return self."""
+
+    @abstractmethod
+    def predict_proba(self, images: np.ndarray) -> np.ndarray:
+        """Per-pixel class probabilities ``(N, H, W, n_classes)`` float32."""
+
+    @abstractmethod
+    def embed(self, images: np.ndarray, layer: str | None = None) -> np.ndarray:
+        """Feature vectors of ``layer`` as a patch grid ``(N, h, w, D)`` float32."""
+
+    def predict_and_embed(
+        self, images: np.ndarray, layer: str | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Both outputs; segmenters override this to share one forward pass."""
+        return self.predict_proba(images), self.embed(images, layer)
+
+    def save(self, path: str) -> None:
+        """Write a checkpoint that ``load`` reads back without executing code."""
+        raise NotImplementedError(f"{type(self).__name__} does not save checkpoints")
+
+    def load(self, path: str) -> Segmenter:
+        """Read a checkpoint written by ``save``; return self."""
+        raise NotImplementedError(f"{type(self).__name__} does not load checkpoints")
+
+
+@dataclass(frozen=True, eq=False)
+class LabelledPool:
+    """Every annotated cell so far: images ``(N, H, W, C)``, labels ``(N, H, W)``."""
+
+    cells: tuple[Cell, ...]
+    images: np.ndarray
+    labels: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+
+class NoveltyEstimator(ABC):
+    """Scores images into patch-wise novelty heatmaps; **higher = more novel**.
+
+    ``fit`` is called after every mission with the labelled pool and the freshly
+    trained segmenter; ``score`` then runs on every image the drone takes.
+    Estimators that need the segmenter at scoring time keep it from ``fit``.
+    """
+
+    @abstractmethod
+    def fit(
+        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
+    ) -> NoveltyEstimator:
+        """Learn what is familiar from ``pool``; return self."""
+
+    @abstractmethod
+    def score(self, images: np.ndarray, cells: Sequence[Cell]) -> np.ndarray:
+        """Heatmaps ``(N, h, w)`` float for ``images`` ``(N, H, W, C)`` taken at ``cells``."""
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What the drone sees at its current cell.
+
+    ``heatmap`` is ``(h, w)``; ``novelty`` its mean (the cell's D);
+    ``gradient`` the heatmap's mean gradient as ``(d_row, d_col)``, pointing
+    towards higher novelty (positive ``d_row`` points south). All three are
+    ``None`` while no model exists (the first mission).
+    """
+
+    cell: Cell
+    energy_left: int
+    heatmap: np.ndarray | None = None
+    novelty: float | None = None
+    gradient: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class MissionSpec:
+    """What a planner is told when a mission starts.
+
+    ``energy`` is the number of cell moves allowed; the start cell is home.
+    ``thresholds`` are ``(alpha, beta)`` from calibration, or ``None`` without
+    a model. ``cell_novelty`` (rows, cols) is the mean novelty of every cell
+    under the current model; only planners with ``uses_map_novelty = True``
+    (the oracle) receive it.
+    """
+
+    grid_shape: tuple[int, int]
+    start: Cell
+    energy: int
+    mission: int = 1
+    thresholds: tuple[float, float] | None = None
+    cell_novelty: np.ndarray | None = None
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+
+class Planner(ABC):
+    """An online planner: ``reset`` per mission, then ``step`` per observation.
+
+    ``step`` returns the next cell, a 4-neighbour of the current one, or
+    ``None`` when the mission is over, which is allowed only at home. The
+    planner must never leave the grid or spend more than ``spec.energy`` moves,
+    and must always keep enough energy to get home. The pipeline checks all of
+    this and raises if a planner breaks a rule.
+    """
+
+    #: Planners that need a novelty model fall back to the bootstrap planner
+    #: in the first mission.
+    requires_novelty: bool = False
+    #: Set by the oracle: it is handed every cell's novelty in ``MissionSpec``.
+    uses_map_novelty: bool = False
+
+    @abstractmethod
+    def reset(self, spec: MissionSpec) -> None:
+        """Start a mission. State that must survive missions (e.g. where a
+        lawnmower stopped) stays on the planner between calls."""
+
+    @abstractmethod
+    def step(self, observation: Observation) -> Cell | None:
+        """Return the next cell to fly to, or ``None`` to end the mission at home."""
+
+
+KINDS: tuple[str, ...] = ("world", "segmenter", "novelty", "planner")

@@ -1,0 +1,151 @@
+"""The plugin manager: entry-point discovery, registration and look-up by kind and name."""
+
+from __future__ import annotations
+
+import difflib
+import importlib.metadata
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import pluggy
+from pydantic import BaseModel
+
+from novelmap import hookspecs
+from novelmap.errors import UserError
+from novelmap.interfaces import KINDS
+
+ENTRY_POINT_GROUP = "novelmap"
+#: Set to a non-empty value to load only novelmap's own built-in plugins.
+DISABLE_AUTOLOAD_ENV = "NOVELMAP_DISABLE_PLUGIN_AUTOLOAD"
+BUILTIN_DISTRIBUTION = "novelmap"
+
+_HOOKS = {
+    "world": "novelmap_register_worlds",
+    "segmenter": "novelmap_register_segmenters",
+    "novelty": "novelmap_register_novelty",
+    "planner": "novelmap_register_planners",
+}
+
+
+class NoParams(BaseModel, extra="forbid"):
+    """For plugins without parameters."""
+
+
+@dataclass(frozen=True)
+class PluginSpec:
+    """One registered plugin: what it is, who provided it, what it accepts."""
+
+    kind: str
+    name: str
+    factory: Callable[..., Any]
+    params: type[BaseModel]
+    description: str
+    distribution: str
+
+    def build(self, params: BaseModel | dict | None = None) -> Any:
+        """Validate ``params`` (unless already a model) and call the factory."""
+        if not isinstance(params, self.params):
+            params = self.params.model_validate(params or {})
+        return self.factory(**params.model_dump())
+
+
+class Registry:
+    """Every registered plugin, by kind and name."""
+
+    def __init__(self, pm: pluggy.PluginManager, provided_by: dict[str, str] | None = None) -> None:
+        self.pm = pm
+        self._specs: dict[str, dict[str, PluginSpec]] = {k: {} for k in KINDS}
+        provided_by = provided_by or {}
+        for plugin in pm.get_plugins():
+            name = pm.get_name(plugin)
+            dist = provided_by.get(name, name)
+            for kind, hookname in _HOOKS.items():
+                # Call the hook for this one plugin so each spec knows its distribution.
+                others = [p for p in pm.get_plugins() if p is not plugin]
+                caller = pm.subset_hook_caller(hookname, remove_plugins=others)
+                caller(register=self._registrar(kind, dist))
+
+    def _registrar(self, kind: str, dist: str):
+        def register(
+            name: str,
+            factory: Callable[..., Any],
+            params: type[BaseModel] = NoParams,
+            description: str = "",
+        ) -> None:
+            if name in self._specs[kind]:
+                prev = self._specs[kind][name].distribution
+                raise RuntimeError(f"{kind} plugin {name!r} registered twice ({prev} and {dist})")
+            if params.model_config.get("extra") != "forbid":
+                raise RuntimeError(f"{kind} plugin {name!r}: its params model must forbid extra keys")
+            self._specs[kind][name] = PluginSpec(kind, name, factory, params, description, dist)
+
+        return register
+
+    def names(self, kind: str) -> list[str]:
+        return sorted(self._specs[kind])
+
+    def specs(self, kind: str | None = None) -> list[PluginSpec]:
+        kinds = [kind] if kind else list(KINDS)
+        return [self._specs[k][n] for k in kinds for n in sorted(self._specs[k])]
+
+    def get(self, kind: str, name: str, where: str | None = None) -> PluginSpec:
+        """Look a plugin up; an unknown name is a ``UserError`` listing the known ones."""
+        try:
+            return self._specs[kind][name]
+        except KeyError:
+            pass
+        known = self.names(kind)
+        hint = difflib.get_close_matches(str(name), known, n=1)
+        msg = f"{where or kind}: unknown {kind} plugin {name!r}"
+        if hint:
+            msg += f"; did you mean {hint[0]!r}?"
+        msg += f" (registered: {', '.join(known) or 'none'})"
+        raise UserError(msg)
+
+    def build(self, kind: str, name: str, params: BaseModel | dict | None = None) -> Any:
+        return self.get(kind, name).build(params)
+
+
+def make_plugin_manager(autoload: bool | None = None) -> tuple[pluggy.PluginManager, dict[str, str]]:
+    """A PluginManager with novelmap's hookspecs and the entry-point plugins loaded.
+
+    Returns the manager and, per plugin name, the distribution that provided it.
+    With autoload off (``NOVELMAP_DISABLE_PLUGIN_AUTOLOAD`` set) only the entry
+    points of novelmap's own distribution are loaded: the built-ins go through
+    exactly the same path as third-party plugins, they are just not filtered out.
+    """
+    if autoload is None:
+        autoload = not os.environ.get(DISABLE_AUTOLOAD_ENV)
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    provided_by: dict[str, str] = {}
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        if not autoload and dist != BUILTIN_DISTRIBUTION:
+            continue
+        if pm.get_plugin(ep.name) is not None or pm.is_blocked(ep.name):
+            continue
+        try:
+            plugin = ep.load()
+        except Exception as exc:  # a broken third-party plugin names itself
+            raise UserError(
+                f"plugin {ep.name!r} from distribution {dist!r} failed to import: {exc} "
+                f"(set {DISABLE_AUTOLOAD_ENV}=1 to load only the built-ins)"
+            ) from exc
+        pm.register(plugin, name=ep.name)
+        provided_by[ep.name] = dist
+    pm.check_pending()
+    return pm, provided_by
+
+
+@lru_cache(maxsize=2)
+def _cached_registry(autoload: bool) -> Registry:
+    return Registry(*make_plugin_manager(autoload))
+
+
+def get_registry() -> Registry:
+    """The process-wide registry (built once per autoload setting)."""
+    return _cached_registry(not os.environ.get(DISABLE_AUTOLOAD_ENV))

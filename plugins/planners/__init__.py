@@ -1,0 +1,1 @@
+"""novelmap built-in plugin: planners."""
