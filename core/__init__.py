@@ -16,14 +16,15 @@ except PackageNotFoundError:  # running from a source tree without installing
     __version__ = "0+unknown"
 
 
-def run(config, *, out=None, overrides=(), progress=False):
+def run(config, *, out=None, overrides=(), progress=False, fresh=False):
     """Run a pipeline from a config file path, a dict or a ``PipelineConfig``.
 
-    Returns the ``RunResult`` (per-mission metrics and the run directory).
+    Returns the ``RunResult`` (per-mission metrics and the run directory). A
+    run directory holding an interrupted run of the same config is resumed.
     """
     from novelmap.pipeline import run_pipeline
 
-    return run_pipeline(config, out=out, overrides=overrides, progress=progress)
+    return run_pipeline(config, out=out, overrides=overrides, progress=progress, fresh=fresh)
 
 
 __all__ = ["__version__", "hookimpl", "run"]

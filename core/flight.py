@@ -50,3 +50,17 @@ def fly_mission(planner: Planner, spec: MissionSpec, observe: Observe) -> list[C
         if energy == 0:
             # Out of moves: the rule above guarantees we are home.
             return path
+
+
+def return_leg_start(path: list[Cell]) -> int:
+    """Index where the final shortest way home begins.
+
+    The return leg is the longest suffix of ``path`` along which every move
+    brings the drone one step closer to home (``path[0]``). Images taken on it
+    are the ones ``missions.collect_return_path: false`` leaves unannotated.
+    """
+    home = path[0]
+    i = len(path) - 1
+    while i > 0 and manhattan(path[i - 1], home) == manhattan(path[i], home) + 1:
+        i -= 1
+    return i

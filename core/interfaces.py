@@ -232,5 +232,16 @@ class Planner(ABC):
     def step(self, observation: Observation) -> Cell | None:
         """Return the next cell to fly to, or ``None`` to end the mission at home."""
 
+    def state_dict(self) -> dict:
+        """JSON-able state that must survive missions (e.g. where a sweep stopped).
+
+        The pipeline stores it after every mission so that an interrupted run
+        resumes with the planner where it was. Stateless planners keep ``{}``.
+        """
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what ``state_dict`` returned."""
+
 
 KINDS: tuple[str, ...] = ("world", "segmenter", "novelty", "planner")

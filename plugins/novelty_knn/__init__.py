@@ -1,1 +1,5 @@
-"""novelmap built-in plugin: novelty_knn."""
+"""novelmap built-in plugin: kNN novelty on segmenter embeddings (``knn``).
+
+``estimator`` holds the estimator, ``search`` the cosine kNN backends
+(torch exact, faiss flat / IVF / HNSW) that benchmarks can call on arrays.
+"""

@@ -1,1 +1,16 @@
-"""Hook implementations of this plugin (filled in by its issue)."""
+"""Hook implementations: registers the ``knn`` novelty estimator."""
+
+from __future__ import annotations
+
+from novelmap import hookimpl
+from novelmap_novelty_knn.estimator import KNNNovelty, KNNParams
+
+
+@hookimpl
+def novelmap_register_novelty(register) -> None:
+    register(
+        "knn",
+        KNNNovelty,
+        params=KNNParams,
+        description="mean cosine distance of each patch embedding to its k nearest labelled ones",
+    )

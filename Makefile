@@ -1,0 +1,41 @@
+# Two commands on a fresh machine:  `make demo`  and  `make test`.
+# Both create (or reuse) the virtual environment .venv at the repository root.
+
+VENV       ?= .venv
+PYTHON     ?= python3
+# The CPU build of torch is installed first, so that the package's ordinary
+# `torch>=2.2` requirement is already met and pip pulls no CUDA build.
+# Elsewhere, set TORCH_SPEC to whatever torch suits your machine.
+TORCH_SPEC ?= torch==2.13.0
+EXTRAS     ?= dev,ray
+BIN        := $(VENV)/bin
+
+.PHONY: setup demo test lint format bench clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml Makefile
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check "$(TORCH_SPEC)"
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e ".[$(EXTRAS)]"
+	touch $@
+
+demo: setup
+	$(BIN)/novelmap run examples/pipelines/default.yaml
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: setup
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+bench: setup
+	$(BIN)/novelmap bench
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .ruff_cache

@@ -1,0 +1,143 @@
+"""The ``novelmap`` command: argument parsing and exit codes, calling the library.
+
+Exit codes: 0 success, 2 user error (one line per problem on stderr, no
+traceback), 1 internal error (a bug: the traceback is shown), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+
+import novelmap
+from novelmap.errors import UserError
+
+Command = Callable[[argparse.Namespace], int]
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="pipeline YAML")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="override a config key, e.g. --set planner.params.gain=2 (repeatable)",
+    )
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    result = novelmap.run(
+        args.config, out=args.out, overrides=args.overrides, progress=not args.quiet, fresh=args.fresh
+    )
+    if not args.quiet:
+        for r in result.records:
+            print(
+                f"mission {r['mission']}: {r['planner']:<16} labelled {r['labelled_images']:>4}  "
+                f"mIoU {r['miou']:.3f}"
+            )
+        print(f"results in {result.run_dir}")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from novelmap.config import load_config
+
+    cfg = load_config(args.config, args.overrides)
+    print(f"{args.config}: valid ({cfg.world.name} world, {cfg.segmenter.name} segmenter, "
+          f"{cfg.novelty.name} novelty, {cfg.planner.name} planner, {cfg.missions.count} missions)")
+    if args.show:
+        import yaml
+
+        print(yaml.safe_dump(cfg.to_dict(), sort_keys=False), end="")
+    return 0
+
+
+def cmd_plugins(args: argparse.Namespace) -> int:
+    from novelmap.registry import get_registry
+
+    for spec in get_registry().specs(args.kind):
+        print(f"{spec.kind:<10} {spec.name:<18} [{spec.distribution}]  {spec.description}")
+        for fname, field in spec.params.model_fields.items():
+            default = field.get_default(call_default_factory=True)
+            print(f"{'':<12}{fname} = {default!r}  -- {field.description or ''}")
+    return 0
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from novelmap.config import load_config
+    from novelmap.registry import get_registry
+    from novelmap.world_render import render_world_png
+
+    cfg = load_config(args.config, args.overrides)
+    world = get_registry().build("world", cfg.world.name, cfg.world.params).load()
+    h, w = world.survey.shape
+    print(f"{cfg.world.name}: {h} x {w} px, {world.survey.bands} bands, classes "
+          f"{', '.join(world.class_names)}; calibration map: {'yes' if world.calibration else 'no'}")
+    if args.png:
+        render_world_png(world, args.png, cell_size=cfg.missions.cell_size)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="novelmap", description="Novelty-driven data collection with drones."
+    )
+    parser.add_argument("--version", action="version", version=f"novelmap {novelmap.__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("run", help="run a pipeline (resumes an interrupted run of the same config)")
+    _add_config_args(p)
+    p.add_argument("--out", help="run directory (default: output.dir of the config)")
+    p.add_argument("--fresh", action="store_true", help="discard what the run directory holds")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress, no summary")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("validate", help="check a pipeline config without running it")
+    _add_config_args(p)
+    p.add_argument("--show", action="store_true", help="print the resolved config")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("plugins", help="list registered plugins and their parameters")
+    p.add_argument("--kind", choices=["world", "segmenter", "novelty", "planner"])
+    p.set_defaults(func=cmd_plugins)
+
+    p = sub.add_parser("world", help="describe a pipeline's world and render it to PNG")
+    _add_config_args(p)
+    p.add_argument("--png", help="write image, labels with legend and grid to this PNG")
+    p.set_defaults(func=cmd_world)
+
+    for add in _EXTRA_COMMANDS:
+        add(sub)
+    return parser
+
+
+# Commands defined in other modules add themselves here (experiments, reports, benchmarks).
+_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UserError as exc:
+        for line in exc.lines:
+            print(f"novelmap: error: {line}", file=sys.stderr)
+        return UserError.exit_code
+    except KeyboardInterrupt:
+        print("novelmap: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    except Exception:
+        traceback.print_exc()
+        print("novelmap: internal error (a bug); please report it with the traceback above",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""kNN novelty: how far a patch's embedding is from its nearest labelled ones.
+
+Every labelled cell is embedded with the segmenter (layer ``layer``, by
+default the segmenter's ``default_layer``, ``conv5_1`` for the FCN); each
+patch of the patch grid gives one vector, all of them L2-normalised form the
+pool. A new patch's novelty is
+
+    novelty = 1 - (1/k) * sum_{j=1..k} cos(e, e_j)
+
+over its ``k`` nearest pool vectors ``e_j`` by cosine similarity, i.e. the
+mean cosine distance to them. The paper's score D is the mean cosine
+*similarity* of the k neighbours (high = familiar); this is ``1 - D``, so
+higher means more novel as ``NoveltyEstimator`` requires, and the ranking of
+patches is exactly reversed, nothing else. Values lie in ``[0, 2]``;
+non-negative embeddings (after a ReLU) keep them in ``[0, 1]``.
+
+A pool with fewer than ``k`` vectors uses all of them. ``max_pool`` caps the
+pool by a uniform subsample drawn from the fit seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from novelmap.errors import UserError
+from novelmap.grid import Grid
+from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap_novelty_knn.search import CosineIndex, build_index
+
+
+class KNNParams(BaseModel):
+    """Parameters of the kNN novelty estimator."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    k: int = Field(20, ge=1, description="number of nearest labelled patches averaged per patch")
+    layer: str | None = Field(
+        None, description="segmenter layer to embed; null = the segmenter's default_layer"
+    )
+    backend: Literal["torch", "faiss_flat", "faiss_ivf", "faiss_hnsw"] = Field(
+        "torch", description="search backend: exact torch or faiss flat, approximate IVF or HNSW"
+    )
+    max_pool: int | None = Field(
+        None, ge=1, description="cap on pool vectors, by seeded uniform subsampling; null = all"
+    )
+    embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
+    pool_chunk: int = Field(
+        8192, ge=1, description="torch backend: pool vectors per similarity-matrix chunk"
+    )
+    nlist: int = Field(64, ge=1, description="faiss_ivf: number of k-means lists")
+    nprobe: int = Field(8, ge=1, description="faiss_ivf: lists searched per query")
+    hnsw_m: int = Field(32, ge=2, description="faiss_hnsw: graph links per node (M)")
+    ef_construction: int = Field(64, ge=1, description="faiss_hnsw: beam width while building")
+    ef_search: int = Field(64, ge=1, description="faiss_hnsw: beam width while searching")
+
+
+def embed_patches(
+    segmenter: Segmenter, images: np.ndarray, layer: str | None, batch_size: int
+) -> np.ndarray:
+    """``(N, h, w, D)`` float32 embeddings of ``images``, ``batch_size`` images per call."""
+    parts = []
+    for i in range(0, len(images), batch_size):
+        batch = images[i : i + batch_size]
+        out = np.asarray(segmenter.embed(batch, layer), dtype=np.float32)
+        if out.ndim != 4 or out.shape[0] != len(batch):
+            raise UserError(
+                f"knn novelty: segmenter.embed returned shape {out.shape} for {len(batch)} "
+                "images; expected (N, h, w, D)"
+            )
+        parts.append(out)
+    emb = np.concatenate(parts)
+    if not np.isfinite(emb).all():
+        raise UserError(
+            f"knn novelty: the segmenter's embeddings of layer {layer!r} hold NaN or "
+            "infinite values (did its training diverge?)"
+        )
+    return emb
+
+
+def check_images(images: np.ndarray, cells: Sequence[Cell] | None, where: str) -> np.ndarray:
+    """``images`` as an ``(N, H, W, C)`` array, with one cell per image if cells are given."""
+    images = np.asarray(images)
+    if images.ndim != 4:
+        raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
+    if cells is not None and len(cells) != len(images):
+        raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
+    return images
+
+
+class KNNNovelty(NoveltyEstimator):
+    """Mean cosine distance to the ``k`` nearest labelled patches (see module docstring)."""
+
+    def __init__(
+        self,
+        k: int = 20,
+        layer: str | None = None,
+        backend: str = "torch",
+        max_pool: int | None = None,
+        embed_batch_size: int = 32,
+        pool_chunk: int = 8192,
+        nlist: int = 64,
+        nprobe: int = 8,
+        hnsw_m: int = 32,
+        ef_construction: int = 64,
+        ef_search: int = 64,
+    ) -> None:
+        self.k = k
+        self.layer = layer
+        self.backend = backend
+        self.max_pool = max_pool
+        self.embed_batch_size = embed_batch_size
+        self.pool_chunk = pool_chunk
+        self.nlist = nlist
+        self.nprobe = nprobe
+        self.hnsw_m = hnsw_m
+        self.ef_construction = ef_construction
+        self.ef_search = ef_search
+
+    def fit(
+        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
+    ) -> KNNNovelty:
+        images = check_images(pool.images, None, "knn novelty fit")
+        if len(images) == 0:
+            raise UserError("knn novelty fit: the labelled pool is empty; expected >= 1 cell")
+        layer = self.layer if self.layer is not None else segmenter.default_layer
+        emb = embed_patches(segmenter, images, layer, self.embed_batch_size)
+        vectors = emb.reshape(-1, emb.shape[-1])
+        self.pool_indices_ = self._subsample(len(vectors), seed)
+        if self.pool_indices_ is not None:
+            vectors = vectors[self.pool_indices_]
+        self.index_: CosineIndex = build_index(
+            vectors,
+            self.backend,
+            seed=seed,
+            pool_chunk=self.pool_chunk,
+            nlist=self.nlist,
+            nprobe=self.nprobe,
+            hnsw_m=self.hnsw_m,
+            ef_construction=self.ef_construction,
+            ef_search=self.ef_search,
+        )
+        self.segmenter_ = segmenter
+        self.layer_ = layer
+        self.pool_size_ = len(vectors)
+        return self
+
+    def _subsample(self, n: int, seed: int) -> np.ndarray | None:
+        """Sorted row indices of a seeded uniform subsample, or None to keep all ``n``."""
+        if self.max_pool is None or n <= self.max_pool:
+            return None
+        rng = np.random.default_rng(seed)
+        return np.sort(rng.choice(n, size=self.max_pool, replace=False))
+
+    def score(self, images: np.ndarray, cells: Sequence[Cell]) -> np.ndarray:
+        if not hasattr(self, "index_"):
+            raise RuntimeError("KNNNovelty.score called before fit")
+        images = check_images(images, cells, "knn novelty score")
+        emb = embed_patches(self.segmenter_, images, self.layer_, self.embed_batch_size)
+        n, h, w, d = emb.shape
+        return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)
+
+    def novelty(self, vectors: np.ndarray) -> np.ndarray:
+        """Novelty of raw embedding vectors ``(n, D)`` against the fitted pool, ``(n,)``."""
+        sims, _ = self.index_.search(vectors, self.k)
+        # Approximate backends may miss neighbours (NaN); average the ones found. A
+        # query with none found is given similarity 0, i.e. novelty 1.
+        found = np.isfinite(sims)
+        total = np.where(found, sims, 0.0).sum(axis=1, dtype=np.float64)
+        mean_sim = total / np.maximum(found.sum(axis=1), 1)
+        # Rounding can push a similarity a hair above 1; novelty is a distance, never negative.
+        return np.clip(1.0 - mean_sim, 0.0, 2.0).astype(np.float32)

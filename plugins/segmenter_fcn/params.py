@@ -1,0 +1,56 @@
+"""Parameters of the ``fcn`` segmenter plugin (validated from ``segmenter.params``)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from novelmap_segmenter_fcn.network import LAYER_NAMES
+
+LayerName = Literal[LAYER_NAMES]  # type: ignore[valid-type]
+
+
+class FCNParams(BaseModel):
+    """FCN-8s segmenter; the defaults retrain on 200 cells of 128 px in about a minute on 2 cores."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    # -- network ------------------------------------------------------------
+    width: float = Field(
+        0.125, gt=0, le=1.0, description="channel multiplier; 1.0 is VGG-16 (64-128-256-512-512)"
+    )
+    batch_norm: bool = Field(True, description="batch norm between each convolution and its ReLU")
+    dropout: float = Field(0.1, ge=0, lt=1, description="dropout probability after fc6 and fc7")
+    upsampling: Literal["learned", "bilinear"] = Field(
+        "learned", description="transposed convolutions (bilinear-initialised) or fixed bilinear"
+    )
+    embedding_layer: LayerName = Field(
+        "conv5_1", description="layer whose post-ReLU activations embed() returns by default"
+    )
+    # -- training -----------------------------------------------------------
+    optimizer: Literal["adam", "sgd"] = Field("adam", description="optimiser")
+    lr: float = Field(1e-3, gt=0, description="learning rate")
+    momentum: float = Field(0.9, ge=0, lt=1, description="momentum (sgd only)")
+    weight_decay: float = Field(1e-4, ge=0, description="L2 weight decay")
+    epochs: int = Field(15, ge=1, description="maximum number of passes over the training share")
+    max_steps: int | None = Field(
+        None, ge=1, description="maximum number of optimiser steps (None: epochs decide)"
+    )
+    batch_size: int = Field(8, ge=1, description="cells per optimiser step")
+    augment: bool = Field(True, description="random flips and 90-degree rotations of each cell")
+    class_weights: Literal["none", "inverse_frequency"] = Field(
+        "none", description="cross-entropy class weights, from the pool's label counts"
+    )
+    val_fraction: float = Field(
+        0.1, ge=0, lt=1, description="share of the pool held out for early stopping (0: none)"
+    )
+    patience: int = Field(
+        5, ge=1, description="epochs without a better validation loss before stopping"
+    )
+    warm_start: bool = Field(False, description="a new fit continues from the current weights")
+    # -- runtime ------------------------------------------------------------
+    threads: int | None = Field(
+        None, ge=1, description="torch CPU threads during fit/predict (None: torch's default)"
+    )
+    predict_batch_size: int = Field(32, ge=1, description="cells per forward pass when predicting")

@@ -1,0 +1,59 @@
+import pytest
+
+from novelmap.errors import PlannerError
+from novelmap.flight import fly_mission, return_leg_start
+from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
+
+
+class Scripted(Planner):
+    """Flies a fixed list of cells, then stops."""
+
+    def __init__(self, moves):
+        self.moves = [Cell(*m) for m in moves]
+
+    def reset(self, spec):
+        self.todo = list(self.moves)
+
+    def step(self, observation):
+        return self.todo.pop(0) if self.todo else None
+
+
+def observe(cell, energy):
+    return Observation(cell=cell, energy_left=energy)
+
+
+def spec(energy=4, start=(1, 1), shape=(3, 3)):
+    return MissionSpec(grid_shape=shape, start=Cell(*start), energy=energy)
+
+
+def test_a_legal_loop_is_flown():
+    path = fly_mission(Scripted([(1, 2), (2, 2), (2, 1), (1, 1)]), spec(), observe)
+    assert path == [(1, 1), (1, 2), (2, 2), (2, 1), (1, 1)]
+
+
+def test_out_of_energy_ends_at_home_without_asking_again():
+    path = fly_mission(Scripted([(0, 1), (1, 1), (0, 1)]), spec(energy=2), observe)
+    assert path == [(1, 1), (0, 1), (1, 1)]
+
+
+@pytest.mark.parametrize(
+    ("start", "moves", "message"),
+    [
+        ((1, 2), [(1, 3)], r"Scripted left the grid: \(1, 2\) -> \(1, 3\)"),
+        ((1, 1), [(2, 2)], r"Scripted jumped: \(1, 1\) -> \(2, 2\)"),
+        ((1, 1), [(1, 2)], r"ended the mission at \(1, 2\), not at home \(1, 1\)"),
+        ((1, 1), [(1, 2), (1, 1), (1, 2), (0, 2)], r"moved to \(0, 2\) with 1 moves left"),
+    ],
+)
+def test_broken_rules_raise(start, moves, message):
+    with pytest.raises(PlannerError, match=message):
+        fly_mission(Scripted(moves), spec(start=start), observe)
+
+
+def test_return_leg_is_the_final_approach_home():
+    home = Cell(0, 0)
+    path = [home, (0, 1), (0, 2), (1, 2), (1, 1), (1, 0), (0, 0)]
+    path = [Cell(*c) for c in path]
+    # (1, 2) is 3 away; from there every move gets closer: the leg starts at index 3
+    assert return_leg_start(path) == 3
+    assert return_leg_start([home]) == 0

@@ -1,0 +1,57 @@
+import json
+import math
+
+import numpy as np
+import pytest
+
+from novelmap.errors import UserError
+from novelmap.results import RunStore, atomic_write, json_safe
+
+
+def test_atomic_write_leaves_the_old_file_when_writing_fails(tmp_path):
+    target = tmp_path / "metrics.jsonl"
+    target.write_text("old\n")
+
+    def explode(fh):
+        fh.write("half")
+        raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(target, explode)
+    assert target.read_text() == "old\n"
+    assert list(tmp_path.iterdir()) == [target]  # no temporary file left
+
+
+def test_json_safe_turns_nan_into_null():
+    assert json_safe({"a": [1.0, math.nan], "b": np.float32(0.5), "c": np.arange(2)}) == {
+        "a": [1.0, None],
+        "b": 0.5,
+        "c": [0, 1],
+    }
+
+
+def test_missions_round_trip_and_completion(tmp_path):
+    store = RunStore(tmp_path / "run")
+    store.begin({"seed": 0}, "abc", "0.1", fresh=False)
+    assert not store.is_complete
+    store.write_mission({"mission": 1, "miou": 0.5}, [[0, 0]], [[0, 0]], {"m": np.eye(2)})
+    store.write_mission({"mission": 2, "miou": float("nan")}, [[0, 0], [0, 1], [0, 0]], [[0, 1]], None)
+    assert [r["mission"] for r in store.records()] == [1, 2]
+    assert store.records()[1]["miou"] is None
+    assert store.read_path(2)["collected"] == [[0, 1]]
+    assert np.array_equal(store.read_maps(1)["m"], np.eye(2))
+    # rewriting a mission replaces it and drops the later ones
+    store.write_mission({"mission": 1, "miou": 0.7}, [[0, 0]], [[0, 0]], None)
+    assert [r["miou"] for r in store.records()] == [0.7]
+    store.finish()
+    assert store.is_complete
+    assert json.loads((store.root / "run.json").read_text())["status"] == "complete"
+
+
+def test_a_directory_of_another_config_is_refused(tmp_path):
+    store = RunStore(tmp_path)
+    store.begin({}, "aaa", "0.1", fresh=False)
+    with pytest.raises(UserError, match="holds a run of another config"):
+        RunStore(tmp_path).begin({}, "bbb", "0.1", fresh=False)
+    RunStore(tmp_path).begin({}, "bbb", "0.1", fresh=True)
+    assert RunStore(tmp_path).stored_hash() == "bbb"
