@@ -1,0 +1,236 @@
+"""``docs/plugins.md`` documents every hook, and its examples work.
+
+A hook added to ``novelmap.hookspecs`` without a docstring, without a heading
+in the hook reference, or without a working example fails here. The
+reference's examples are complete plugin modules: they are executed,
+registered with pluggy and run together as a small pipeline.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import re
+import sys
+import types
+from pathlib import Path
+
+import pluggy
+import pytest
+
+from novelmap import hookspecs
+from novelmap.grid import Grid
+from novelmap.pipeline import run_pipeline
+from novelmap.registry import Registry
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "plugins.md"
+EXAMPLE = ROOT / "examples" / "novelmap-mahalanobis"
+REFERENCE = "Hook reference"
+
+
+def _hookspec_functions() -> dict[str, types.FunctionType]:
+    """Functions of ``novelmap.hookspecs`` that carry pluggy's hookspec marker."""
+    marker = f"{hookspecs.PROJECT}_spec"
+    return {
+        name: obj
+        for name, obj in vars(hookspecs).items()
+        if name.startswith("novelmap_") and inspect.isfunction(obj) and hasattr(obj, marker)
+    }
+
+
+HOOKS = _hookspec_functions()
+
+
+def _markdown() -> str:
+    return DOC.read_text(encoding="utf-8")
+
+
+def _headings(text: str) -> list[tuple[int, str, int]]:
+    """``(level, title, line index)`` of every heading outside fenced code blocks."""
+    out, fenced = [], False
+    for i, line in enumerate(text.splitlines()):
+        if line.startswith("```"):
+            fenced = not fenced
+        elif not fenced and (m := re.match(r"(#{1,6})\s+(.*?)\s*$", line)):
+            out.append((len(m.group(1)), m.group(2), i))
+    return out
+
+
+def _section(text: str, title: str) -> str:
+    """The text under the heading ``title`` up to the next heading of the same or a higher level."""
+    lines = text.splitlines()
+    heads = _headings(text)
+    for n, (level, head, start) in enumerate(heads):
+        if head.strip("`") == title:
+            end = next((i for lv, _, i in heads[n + 1 :] if lv <= level), len(lines))
+            return "\n".join(lines[start + 1 : end])
+    raise AssertionError(f"docs/plugins.md has no heading {title!r}")
+
+
+def _code_blocks(text: str, language: str = "python") -> list[tuple[int, str]]:
+    """``(first line number, code)`` of every fenced block in ``language``."""
+    blocks, current, start = [], None, 0
+    for i, line in enumerate(text.splitlines(), start=1):
+        if current is None and line.strip() == f"```{language}":
+            current, start = [], i + 1
+        elif current is not None and line.strip() == "```":
+            blocks.append((start, "\n".join(current) + "\n"))
+            current = None
+        elif current is not None:
+            current.append(line)
+    return blocks
+
+
+# -- every hook is documented ---------------------------------------------------------
+
+
+def test_the_hookspec_discovery_finds_what_pluggy_finds():
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    known = {name for name in vars(pm.hook) if name.startswith("novelmap_")}
+    assert set(HOOKS) == known
+    assert len(HOOKS) >= 5
+
+
+@pytest.mark.parametrize("name", sorted(HOOKS))
+def test_every_hook_has_a_docstring(name):
+    doc = inspect.getdoc(HOOKS[name])
+    assert doc and doc.strip(), f"hookspec {name} has no docstring"
+
+
+@pytest.mark.parametrize("name", sorted(HOOKS))
+def test_every_hook_has_a_heading_with_its_signature_and_an_example(name):
+    text = _markdown()
+    titles = [title.strip("`") for _, title, _ in _headings(text)]
+    assert name in titles, f"docs/plugins.md has no heading for hook {name}"
+    section = _section(text, name)
+    args = ", ".join(inspect.signature(HOOKS[name]).parameters)
+    assert f"`{name}({args})`" in section, f"the {name} section does not show `{name}({args})`"
+    assert _code_blocks(section), f"the {name} section has no python example"
+
+
+def test_no_heading_documents_a_hook_that_does_not_exist():
+    reference = _section(_markdown(), REFERENCE)
+    documented = {
+        t.strip("`") for _, t, _ in _headings(reference) if t.strip("`").startswith("novelmap_")
+    }
+    assert documented <= set(HOOKS), f"stale hook headings: {sorted(documented - set(HOOKS))}"
+
+
+def test_every_interface_method_a_plugin_implements_is_documented():
+    from novelmap import interfaces
+
+    interfaces_section = _section(_markdown(), "The interfaces")
+    for cls in (
+        interfaces.WorldSource,
+        interfaces.Segmenter,
+        interfaces.NoveltyEstimator,
+        interfaces.Planner,
+    ):
+        assert f"`{cls.__name__}`" in interfaces_section
+        for method in cls.__abstractmethods__:
+            assert f"`{method}(" in interfaces_section, f"{cls.__name__}.{method} is undocumented"
+
+
+# -- the examples are real code ---------------------------------------------------------
+
+
+def test_every_python_block_compiles():
+    for line, code in _code_blocks(_markdown()):
+        compile(code, f"docs/plugins.md:{line}", "exec")
+
+
+def test_walkthrough_blocks_marked_with_a_path_are_verbatim_from_the_example():
+    marked = 0
+    for line, code in _code_blocks(_markdown()):
+        first, _, rest = code.partition("\n")
+        if m := re.fullmatch(r"# (src/\S+\.py)", first):
+            source = (EXAMPLE / m.group(1)).read_text(encoding="utf-8")
+            assert rest in source, f"docs/plugins.md:{line} differs from {m.group(1)}"
+            marked += 1
+    assert marked >= 2
+
+
+@pytest.fixture
+def doc_registry(monkeypatch) -> Registry:
+    """A registry holding only the plugin modules of the hook reference."""
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    for i, (_, code) in enumerate(_code_blocks(_section(_markdown(), REFERENCE))):
+        module = types.ModuleType(f"docs_plugins_example_{i}")
+        # pydantic resolves annotations through sys.modules[cls.__module__].
+        monkeypatch.setitem(sys.modules, module.__name__, module)
+        exec(
+            compile(code, f"docs/plugins.md (hook reference, block {i + 1})", "exec"), vars(module)
+        )
+        pm.register(module, name=module.__name__)
+    pm.check_pending()
+    return Registry(pm)
+
+
+def test_every_hook_has_a_working_example_implementation(doc_registry):
+    for name in HOOKS:
+        assert getattr(doc_registry.pm.hook, name).get_hookimpls(), f"no example implements {name}"
+    assert {
+        kind: doc_registry.names(kind) for kind in ("world", "segmenter", "novelty", "planner")
+    } == {
+        "world": ["checkerboard"],
+        "segmenter": ["mean_colour"],
+        "novelty": ["mean_distance"],
+        "planner": ["gradient_climber"],
+    }
+
+
+def test_the_example_world_loads_as_documented(doc_registry):
+    world = doc_registry.build("world", "checkerboard", {"size": 64, "square": 16}).load()
+    assert world.survey.shape == (64, 64) and world.calibration.shape == (64, 64)
+    assert world.class_names == ("light", "dark")
+    assert world.survey.labels[0, 0] == 0 and world.survey.labels[0, 16] == 1
+    assert world.survey.labels[16, 16] == 0
+
+
+def test_the_example_planner_obeys_the_flight_rules_on_every_energy(doc_registry):
+    from novelmap.flight import fly_mission
+    from novelmap.interfaces import Cell, MissionSpec, Observation
+
+    planner = doc_registry.build("planner", "gradient_climber")
+    grid = Grid(rows=4, cols=5)
+    for energy in range(0, 13):
+        for start in (Cell(0, 0), Cell(2, 3), Cell(3, 4)):
+            spec = MissionSpec(grid_shape=grid.shape, start=start, energy=energy)
+            # A ramp rising to the east: the climber should head east when it can.
+            path = fly_mission(
+                planner, spec, lambda cell, left: Observation(cell, left, gradient=(0.0, 1.0))
+            )
+            assert path[0] == path[-1] == start
+            assert len(path) - 1 <= energy
+    spec = MissionSpec(grid_shape=grid.shape, start=Cell(2, 0), energy=6)
+    path = fly_mission(
+        planner, spec, lambda cell, left: Observation(cell, left, gradient=(0.0, 1.0))
+    )
+    assert path[:4] == [Cell(2, 0), Cell(2, 1), Cell(2, 2), Cell(2, 3)]
+
+
+@pytest.mark.skip(reason="enabled by the lead once the pipeline lands")
+def test_the_reference_examples_run_a_pipeline_together(doc_registry, tmp_path, caplog):
+    config = {
+        "world": {"name": "checkerboard", "params": {"size": 128, "square": 32}},
+        "segmenter": {"name": "mean_colour", "params": {"patch": 8}},
+        "novelty": {"name": "mean_distance"},
+        "planner": {"name": "gradient_climber"},
+        "missions": {
+            "count": 2,
+            "energy": 6,
+            "cell_size": 32,
+            "bootstrap_planner": "gradient_climber",
+        },
+    }
+    with caplog.at_level(logging.INFO, logger="novelmap_mission_log"):
+        result = run_pipeline(config, out=tmp_path / "run", registry=doc_registry)
+    assert [r["mission"] for r in result.records] == [1, 2]
+    # Cells of 32 px on squares of 32 px: each cell is one class, neighbours alternate,
+    # so the first mission sees both classes and the mean colours separate them.
+    assert result.records[-1]["miou"] > 0.95
+    logged = [r.getMessage() for r in caplog.records if r.name == "novelmap_mission_log"]
+    assert len(logged) == 2 and logged[0].startswith("mission 1 (gradient_climber): ")
