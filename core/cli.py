@@ -57,9 +57,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_plugins(args: argparse.Namespace) -> int:
-    from novelmap.registry import get_registry
+    from novelmap.registry import get_registry, plugins_markdown
 
-    for spec in get_registry().specs(args.kind):
+    specs = get_registry().specs(args.kind)
+    if args.markdown:
+        print(plugins_markdown(specs), end="")
+        return 0
+    for spec in specs:
         print(f"{spec.kind:<10} {spec.name:<18} [{spec.distribution}]  {spec.description}")
         for fname, field in spec.params.model_fields.items():
             default = field.get_default(call_default_factory=True)
@@ -80,6 +84,19 @@ def cmd_world(args: argparse.Namespace) -> int:
     if args.png:
         render_world_png(world, args.png, cell_size=cfg.missions.cell_size)
         print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_novelty_eval(args: argparse.Namespace) -> int:
+    from novelmap.config import load_config
+    from novelmap.novelty_eval import evaluate_novelty, report_markdown, save_report
+
+    cfg = load_config(args.config, args.overrides)
+    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
+    report = evaluate_novelty(cfg, names, held_out=args.held_out, pool_size=args.pool)
+    out = save_report(report, args.out or f"{cfg.output.dir}-novelty-eval")
+    print(report_markdown(report), end="")
+    print(f"saved in {out}")
     return 0
 
 
@@ -104,12 +121,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plugins", help="list registered plugins and their parameters")
     p.add_argument("--kind", choices=["world", "segmenter", "novelty", "planner"])
+    p.add_argument("--markdown", action="store_true", help="print docs/plugin-params.md")
     p.set_defaults(func=cmd_plugins)
 
     p = sub.add_parser("world", help="describe a pipeline's world and render it to PNG")
     _add_config_args(p)
     p.add_argument("--png", help="write image, labels with legend and grid to this PNG")
     p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser(
+        "novelty-eval", help="AUROC/AUPR/FPR95 of novelty estimators on a held-out class"
+    )
+    _add_config_args(p)
+    p.add_argument("--estimators", default="knn,flow,softmax,random",
+                   help="comma-separated novelty plugins (default: %(default)s)")
+    p.add_argument("--held-out", help="class left out of the pool (default: the rarest)")
+    p.add_argument("--pool", type=int, default=200, help="pool size in cells (default: %(default)s)")
+    p.add_argument("--out", help="directory for novelty_eval.json/.md")
+    p.set_defaults(func=cmd_novelty_eval)
 
     for add in _EXTRA_COMMANDS:
         add(sub)

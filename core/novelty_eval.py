@@ -1,0 +1,156 @@
+"""How well each novelty estimator tells cells of an unseen class from seen ones.
+
+The protocol (``novelmap novelty-eval``):
+
+1. pick a held-out class (default: the rarest class of the survey map);
+2. the pool is ``pool_size`` cells drawn with the run's seed from the cells
+   that hold no pixel of that class, so the segmenter and the estimators
+   never see it;
+3. train the segmenter on the pool and fit every estimator on it;
+4. score every other cell of the survey map. A cell is **novel** (positive)
+   when the held-out class is its majority class, **seen** when it holds none
+   of it; cells in between are ambiguous and left out (their count is
+   reported);
+5. report AUROC, AUPR and FPR at 95 % TPR of the cell novelty (the heatmap
+   mean), per estimator.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from novelmap.config import PipelineConfig
+from novelmap.errors import UserError
+from novelmap.grid import Grid
+from novelmap.interfaces import LabelledPool
+from novelmap.metrics import aupr, auroc, fpr_at_tpr
+from novelmap.registry import Registry, get_registry
+from novelmap.results import json_safe, write_json, write_text
+from novelmap.scoring import score_map
+from novelmap.seeding import derive_rng, derive_seed
+
+
+def class_fractions(grid: Grid, labels: np.ndarray, n_classes: int, ignore_index: int) -> np.ndarray:
+    """``(rows, cols, n_classes)`` share of each class among a cell's labelled pixels."""
+    out = np.zeros(grid.shape + (n_classes,), dtype=np.float64)
+    for cell in grid.cells():
+        y0, y1, x0, x1 = grid.window(cell)
+        lab = labels[y0:y1, x0:x1]
+        lab = lab[lab != ignore_index]
+        if lab.size:
+            out[cell] = np.bincount(lab.ravel(), minlength=n_classes)[:n_classes] / lab.size
+    return out
+
+
+def evaluate_novelty(
+    config: PipelineConfig,
+    estimators: list[str],
+    held_out: str | None = None,
+    pool_size: int = 200,
+    registry: Registry | None = None,
+) -> dict[str, Any]:
+    """Run the protocol of the module docstring; returns a JSON-able report."""
+    registry = registry or get_registry()
+    world = registry.build("world", config.world.name, config.world.params).load()
+    m = config.missions
+    grid = Grid.for_map(*world.survey.shape, cell_size=m.cell_size, border=m.border, margin=m.margin)
+    frac = class_fractions(grid, world.survey.labels, world.n_classes, world.ignore_index)
+    if held_out is None:
+        present = frac.sum(axis=(0, 1))
+        present[present == 0] = np.inf
+        k = int(np.argmin(present))
+    elif held_out in world.class_names:
+        k = world.class_names.index(held_out)
+    else:
+        raise UserError(
+            f"--held-out: unknown class {held_out!r}; the world's classes are {', '.join(world.class_names)}"
+        )
+    clean = [c for c in grid.cells() if frac[c][k] == 0]
+    if len(clean) < 2:
+        raise UserError(f"held-out class {world.class_names[k]!r} is in nearly every cell")
+    rng = derive_rng(config.seed, 0, "bootstrap")
+    chosen = rng.choice(len(clean), size=min(pool_size, len(clean)), replace=False)
+    pool_cells = [clean[i] for i in sorted(chosen)]
+    pool = LabelledPool(
+        cells=tuple(pool_cells),
+        images=grid.stack_images(world.survey, pool_cells),
+        labels=grid.stack_labels(world.survey, pool_cells, world.ignore_index),
+    )
+    segmenter = registry.build("segmenter", config.segmenter.name, config.segmenter.params)
+    t0 = time.perf_counter()
+    segmenter.fit(
+        pool.images,
+        pool.labels,
+        n_classes=world.n_classes,
+        ignore_index=world.ignore_index,
+        seed=derive_seed(config.seed, 0, "segmenter"),
+    )
+    train_s = time.perf_counter() - t0
+
+    in_pool = np.zeros(grid.shape, dtype=bool)
+    for c in pool_cells:
+        in_pool[c] = True
+    majority = frac.argmax(axis=2)
+    has_labels = frac.sum(axis=2) > 0
+    novel = has_labels & (majority == k) & ~in_pool
+    seen = has_labels & (frac[..., k] == 0) & ~in_pool
+    if not novel.any():
+        raise UserError(f"no cell has {world.class_names[k]!r} as its majority class")
+
+    rows = []
+    for name in estimators:
+        spec = registry.get("novelty", name, where="--estimators")
+        params = config.novelty.params if name == config.novelty.name else {}
+        estimator = spec.build(params)
+        t0 = time.perf_counter()
+        estimator.fit(pool, segmenter, grid=grid, seed=derive_seed(config.seed, 0, "novelty"))
+        fit_s = time.perf_counter() - t0
+        _, cell_novelty = score_map(estimator, grid, world.survey, config.evaluation.batch_size)
+        scores = np.r_[cell_novelty[novel], cell_novelty[seen]]
+        truth = np.r_[np.ones(novel.sum(), bool), np.zeros(seen.sum(), bool)]
+        rows.append(
+            {
+                "estimator": name,
+                "auroc": auroc(scores, truth),
+                "aupr": aupr(scores, truth),
+                "fpr95": fpr_at_tpr(scores, truth, 0.95),
+                "fit_seconds": fit_s,
+            }
+        )
+    return {
+        "world": config.world.name,
+        "segmenter": config.segmenter.name,
+        "held_out_class": world.class_names[k],
+        "pool_cells": len(pool_cells),
+        "novel_cells": int(novel.sum()),
+        "seen_cells": int(seen.sum()),
+        "ambiguous_cells": int((has_labels & ~in_pool).sum() - novel.sum() - seen.sum()),
+        "segmenter_train_seconds": train_s,
+        "seed": config.seed,
+        "results": rows,
+    }
+
+
+def report_markdown(report: dict[str, Any]) -> str:
+    lines = [
+        f"Held-out class **{report['held_out_class']}**; pool of {report['pool_cells']} cells "
+        f"without it; {report['novel_cells']} novel cells (majority {report['held_out_class']}) "
+        f"against {report['seen_cells']} seen cells; {report['ambiguous_cells']} mixed cells left out.",
+        "",
+        "| estimator | AUROC | AUPR | FPR@95%TPR |",
+        "|---|---|---|---|",
+    ]
+    for r in report["results"]:
+        lines.append(f"| {r['estimator']} | {r['auroc']:.3f} | {r['aupr']:.3f} | {r['fpr95']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def save_report(report: dict[str, Any], out_dir: str | Path) -> Path:
+    out = Path(out_dir)
+    write_json(out / "novelty_eval.json", json_safe(report))
+    write_text(out / "novelty_eval.md", report_markdown(report))
+    return out
