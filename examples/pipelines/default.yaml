@@ -9,9 +9,7 @@ world:
 segmenter:
   name: fcn
 novelty:
-  name: knn
-  params:
-    k: 20
+  name: knn             # k = 20 nearest labelled conv5_1 embeddings by default
 planner:
   name: ipp
 missions:

@@ -1,1 +1,5 @@
-"""novelmap built-in plugin: novelty_flow."""
+"""novelmap built-in plugin: normalizing-flow novelty on segmenter embeddings (``flow``).
+
+``estimator`` holds the estimator, ``whitening`` the PCA map, ``training``
+the flow and its early-stopped maximum-likelihood fit.
+"""

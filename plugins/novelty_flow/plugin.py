@@ -1,1 +1,16 @@
-"""Hook implementations of this plugin (filled in by its issue)."""
+"""Hook implementations: registers the ``flow`` novelty estimator."""
+
+from __future__ import annotations
+
+from novelmap import hookimpl
+from novelmap_novelty_flow.estimator import FlowNovelty, FlowParams
+
+
+@hookimpl
+def novelmap_register_novelty(register) -> None:
+    register(
+        "flow",
+        FlowNovelty,
+        params=FlowParams,
+        description="negative log-density of a masked autoregressive flow on PCA-whitened embeddings",
+    )

@@ -22,9 +22,9 @@ class FlowConfig:
     transforms: int = 3
     hidden_features: int = 64
     hidden_layers: int = 2
-    learning_rate: float = 1e-3
-    batch_size: int = 256
-    max_epochs: int = 100
+    learning_rate: float = 3e-3
+    batch_size: int = 512
+    max_steps: int = 1000
     patience: int = 5
 
 
@@ -35,6 +35,7 @@ class TrainingLog:
     train_nll: list[float] = field(default_factory=list)
     val_nll: list[float] = field(default_factory=list)
     best_epoch: int = 0
+    steps: int = 0
 
     @property
     def epochs(self) -> int:
@@ -62,6 +63,12 @@ def train_flow(
 ) -> tuple[zuko.flows.MAF, TrainingLog]:
     """Fit a flow to ``train`` ``(n, d)``, stopping when the ``val`` NLL stops improving.
 
+    The budget is counted in optimisation steps, not epochs, so that the fit
+    time is bounded whatever the pool size: a small pool gets many epochs, a
+    large one few. The validation NLL is measured after every epoch (and
+    after the last, possibly partial, one); training stops after
+    ``patience`` epochs without improvement or after ``max_steps`` steps.
+
     Returns the flow with the weights of its best validation epoch (in eval
     mode) and the training log. Weights and batch order depend only on
     ``seed``: the global torch random state is forked and restored, so
@@ -77,28 +84,30 @@ def train_flow(
 
     log = TrainingLog()
     best_val, best_state, stale = float("inf"), copy.deepcopy(flow.state_dict()), 0
-    for epoch in range(config.max_epochs):
+    while log.steps < config.max_steps and stale < config.patience:
         flow.train()
         order = torch.randperm(x_train.shape[0], generator=shuffle)
-        total = 0.0
+        total, seen = 0.0, 0
         for i in range(0, x_train.shape[0], config.batch_size):
             batch = x_train[order[i : i + config.batch_size]]
             loss = -flow().log_prob(batch).mean()
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
-            total += float(loss) * batch.shape[0]
+            total += float(loss.detach()) * batch.shape[0]
+            seen += batch.shape[0]
+            log.steps += 1
+            if log.steps >= config.max_steps:
+                break
         flow.eval()
         val_nll = mean_nll(flow, x_val)
-        log.train_nll.append(total / x_train.shape[0])
+        log.train_nll.append(total / seen)
         log.val_nll.append(val_nll)
-        if val_nll < best_val:
+        if val_nll < best_val:  # a NaN (diverged) epoch never counts as better
             best_val, best_state, stale = val_nll, copy.deepcopy(flow.state_dict()), 0
-            log.best_epoch = epoch
+            log.best_epoch = log.epochs - 1
         else:
             stale += 1
-            if stale >= config.patience:
-                break
     flow.load_state_dict(best_state)
     flow.eval()
     return flow, log

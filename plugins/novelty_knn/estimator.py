@@ -54,8 +54,8 @@ class KNNParams(BaseModel):
     nlist: int = Field(64, ge=1, description="faiss_ivf: number of k-means lists")
     nprobe: int = Field(8, ge=1, description="faiss_ivf: lists searched per query")
     hnsw_m: int = Field(32, ge=2, description="faiss_hnsw: graph links per node (M)")
-    ef_construction: int = Field(64, ge=1, description="faiss_hnsw: beam width while building")
-    ef_search: int = Field(64, ge=1, description="faiss_hnsw: beam width while searching")
+    ef_construction: int = Field(128, ge=1, description="faiss_hnsw: beam width while building")
+    ef_search: int = Field(128, ge=1, description="faiss_hnsw: beam width while searching")
 
 
 def embed_patches(
@@ -86,6 +86,8 @@ def check_images(images: np.ndarray, cells: Sequence[Cell] | None, where: str) -
     images = np.asarray(images)
     if images.ndim != 4:
         raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
+    if len(images) == 0:
+        raise UserError(f"{where}: no images; expected at least one")
     if cells is not None and len(cells) != len(images):
         raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
     return images
@@ -105,8 +107,8 @@ class KNNNovelty(NoveltyEstimator):
         nlist: int = 64,
         nprobe: int = 8,
         hnsw_m: int = 32,
-        ef_construction: int = 64,
-        ef_search: int = 64,
+        ef_construction: int = 128,
+        ef_search: int = 128,
     ) -> None:
         self.k = k
         self.layer = layer
@@ -120,12 +122,8 @@ class KNNNovelty(NoveltyEstimator):
         self.ef_construction = ef_construction
         self.ef_search = ef_search
 
-    def fit(
-        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
-    ) -> KNNNovelty:
-        images = check_images(pool.images, None, "knn novelty fit")
-        if len(images) == 0:
-            raise UserError("knn novelty fit: the labelled pool is empty; expected >= 1 cell")
+    def fit(self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int) -> KNNNovelty:
+        images = check_images(pool.images, None, "knn novelty fit (labelled pool)")
         layer = self.layer if self.layer is not None else segmenter.default_layer
         emb = embed_patches(segmenter, images, layer, self.embed_batch_size)
         vectors = emb.reshape(-1, emb.shape[-1])

@@ -213,8 +213,8 @@ def build_index(
     nlist: int = 64,
     nprobe: int = 8,
     hnsw_m: int = 32,
-    ef_construction: int = 64,
-    ef_search: int = 64,
+    ef_construction: int = 128,
+    ef_search: int = 128,
 ) -> CosineIndex:
     """An index over the rows of ``pool`` ``(n, dim)``; options only apply to their backend.
 

@@ -1,1 +1,1 @@
-"""novelmap built-in plugin: novelty_random."""
+"""novelmap built-in plugin: the random novelty control (``random``)."""

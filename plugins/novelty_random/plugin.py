@@ -1,1 +1,16 @@
-"""Hook implementations of this plugin (filled in by its issue)."""
+"""Hook implementations: registers the ``random`` novelty control."""
+
+from __future__ import annotations
+
+from novelmap import hookimpl
+from novelmap_novelty_random.estimator import RandomNovelty, RandomParams
+
+
+@hookimpl
+def novelmap_register_novelty(register) -> None:
+    register(
+        "random",
+        RandomNovelty,
+        params=RandomParams,
+        description="control: a fixed smooth random field over the map, blind to the images",
+    )

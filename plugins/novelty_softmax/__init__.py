@@ -1,1 +1,1 @@
-"""novelmap built-in plugin: novelty_softmax."""
+"""novelmap built-in plugin: softmax-confidence novelty baseline (``softmax``)."""

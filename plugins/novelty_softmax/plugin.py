@@ -1,1 +1,16 @@
-"""Hook implementations of this plugin (filled in by its issue)."""
+"""Hook implementations: registers the ``softmax`` novelty estimator."""
+
+from __future__ import annotations
+
+from novelmap import hookimpl
+from novelmap_novelty_softmax.estimator import SoftmaxNovelty, SoftmaxParams
+
+
+@hookimpl
+def novelmap_register_novelty(register) -> None:
+    register(
+        "softmax",
+        SoftmaxNovelty,
+        params=SoftmaxParams,
+        description="1 - maximum softmax probability (or normalised entropy) of the segmenter",
+    )

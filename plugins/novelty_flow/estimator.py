@@ -1,0 +1,216 @@
+"""Normalizing-flow novelty: the negative log-density of a patch embedding.
+
+The pool's patch embeddings (layer ``layer``, by default the segmenter's
+``default_layer``) are PCA-whitened to ``pca_dim`` dimensions (see
+``whitening``), and a masked autoregressive flow is fitted to them by maximum
+likelihood on a random 1 - ``val_fraction`` of the vectors, with early
+stopping on the rest and at most ``max_steps`` optimisation steps, so the fit
+time is bounded whatever the pool size (see ``training``). A patch's novelty is
+
+    novelty = -log p_Z(z),   z = whiten(embedding)
+
+the flow's negative log-density **in the whitened space** (nats). The
+whitening Jacobian is *not* included: it is the constant
+``-1/2 sum log lambda`` for a fitted pool, so it shifts every score alike and
+changes no ranking, and leaving it out keeps scores comparable in scale
+across pools. :meth:`FlowNovelty.log_density` gives either space.
+
+Scoring is the segmenter's embedding plus one matrix product and one flow
+pass; no sampling, no iterations. Scores are in nats and unbounded (typically
+tens for a 32-dimensional space), unlike the kNN distances in ``[0, 2]``;
+the thresholds alpha and beta are quantiles and follow the scale, but a
+planner gain applied to the raw heatmap gradient does not.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from novelmap.errors import UserError
+from novelmap.grid import Grid
+from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap_novelty_flow.training import FlowConfig, train_flow
+from novelmap_novelty_flow.whitening import PCAWhitener
+
+#: Fewest pool vectors a flow is fitted on (a few for validation, the rest for PCA and training).
+MIN_POOL_VECTORS = 8
+
+
+class FlowParams(BaseModel):
+    """Parameters of the normalizing-flow novelty estimator."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    layer: str | None = Field(
+        None, description="segmenter layer to embed; null = the segmenter's default_layer"
+    )
+    pca_dim: int | None = Field(
+        32, ge=2, description="PCA-whitened dimension the flow models; null = full embedding"
+    )
+    transforms: int = Field(3, ge=1, description="number of masked autoregressive layers")
+    hidden_features: int = Field(64, ge=1, description="width of each layer's hidden MLP")
+    hidden_layers: int = Field(2, ge=1, description="hidden layers per autoregressive MLP")
+    learning_rate: float = Field(3e-3, gt=0, description="Adam learning rate")
+    train_batch_size: int = Field(512, ge=1, description="vectors per optimisation step")
+    max_steps: int = Field(
+        1000, ge=1, description="upper bound on optimisation steps (bounds the fit time)"
+    )
+    patience: int = Field(5, ge=1, description="epochs without validation gain before stopping")
+    val_fraction: float = Field(
+        0.1, gt=0, lt=1, description="share of pool vectors held out for early stopping"
+    )
+    max_pool: int | None = Field(
+        None, ge=MIN_POOL_VECTORS, description="cap on pool vectors, seeded subsample; null = all"
+    )
+    embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
+
+
+def embed_patches(
+    segmenter: Segmenter, images: np.ndarray, layer: str | None, batch_size: int
+) -> np.ndarray:
+    """``(N, h, w, D)`` float32 embeddings of ``images``, ``batch_size`` images per call."""
+    parts = []
+    for i in range(0, len(images), batch_size):
+        batch = images[i : i + batch_size]
+        out = np.asarray(segmenter.embed(batch, layer), dtype=np.float32)
+        if out.ndim != 4 or out.shape[0] != len(batch):
+            raise UserError(
+                f"flow novelty: segmenter.embed returned shape {out.shape} for {len(batch)} "
+                "images; expected (N, h, w, D)"
+            )
+        parts.append(out)
+    emb = np.concatenate(parts)
+    if not np.isfinite(emb).all():
+        raise UserError(
+            f"flow novelty: the segmenter's embeddings of layer {layer!r} hold NaN or "
+            "infinite values (did its training diverge?)"
+        )
+    return emb
+
+
+def check_images(images: np.ndarray, cells: Sequence[Cell] | None, where: str) -> np.ndarray:
+    """``images`` as an ``(N, H, W, C)`` array, with one cell per image if cells are given."""
+    images = np.asarray(images)
+    if images.ndim != 4:
+        raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
+    if len(images) == 0:
+        raise UserError(f"{where}: no images; expected at least one")
+    if cells is not None and len(cells) != len(images):
+        raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
+    return images
+
+
+class FlowNovelty(NoveltyEstimator):
+    """Negative log-density of a MAF on PCA-whitened embeddings (see module docstring)."""
+
+    def __init__(
+        self,
+        layer: str | None = None,
+        pca_dim: int | None = 32,
+        transforms: int = 3,
+        hidden_features: int = 64,
+        hidden_layers: int = 2,
+        learning_rate: float = 3e-3,
+        train_batch_size: int = 512,
+        max_steps: int = 1000,
+        patience: int = 5,
+        val_fraction: float = 0.1,
+        max_pool: int | None = None,
+        embed_batch_size: int = 32,
+    ) -> None:
+        self.layer = layer
+        self.pca_dim = pca_dim
+        self.transforms = transforms
+        self.hidden_features = hidden_features
+        self.hidden_layers = hidden_layers
+        self.learning_rate = learning_rate
+        self.train_batch_size = train_batch_size
+        self.max_steps = max_steps
+        self.patience = patience
+        self.val_fraction = val_fraction
+        self.max_pool = max_pool
+        self.embed_batch_size = embed_batch_size
+
+    # -- fitting -------------------------------------------------------------
+    def fit(
+        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
+    ) -> FlowNovelty:
+        images = check_images(pool.images, None, "flow novelty fit (labelled pool)")
+        layer = self.layer if self.layer is not None else segmenter.default_layer
+        emb = embed_patches(segmenter, images, layer, self.embed_batch_size)
+        self.fit_vectors(emb.reshape(-1, emb.shape[-1]), seed=seed)
+        self.segmenter_ = segmenter
+        self.layer_ = layer
+        return self
+
+    def fit_vectors(self, vectors: np.ndarray, *, seed: int) -> FlowNovelty:
+        """Fit whitening and flow on raw embedding vectors ``(n, D)`` (no segmenter needed)."""
+        x = np.asarray(vectors, dtype=np.float32)
+        if x.ndim != 2 or x.shape[0] < MIN_POOL_VECTORS or x.shape[1] < 2:
+            raise UserError(
+                f"flow novelty fit: expected at least {MIN_POOL_VECTORS} embedding vectors of "
+                f"dimension >= 2, got shape {x.shape}"
+            )
+        rng = np.random.default_rng(seed)
+        if self.max_pool is not None and len(x) > self.max_pool:
+            x = x[np.sort(rng.choice(len(x), size=self.max_pool, replace=False))]
+        order = rng.permutation(len(x))
+        n_val = min(max(1, round(self.val_fraction * len(x))), len(x) - 3)
+        train, val = x[order[n_val:]], x[order[:n_val]]
+        # Whitening is fitted on the training split only, so validation stays held out.
+        self.whitener_ = PCAWhitener.fit(train, self.pca_dim)
+        config = FlowConfig(
+            transforms=self.transforms,
+            hidden_features=self.hidden_features,
+            hidden_layers=self.hidden_layers,
+            learning_rate=self.learning_rate,
+            batch_size=self.train_batch_size,
+            max_steps=self.max_steps,
+            patience=self.patience,
+        )
+        self.flow_, self.training_log_ = train_flow(
+            self.whitener_.transform(train), self.whitener_.transform(val), config, seed
+        )
+        self.pool_size_ = len(x)
+        return self
+
+    # -- scoring -------------------------------------------------------------
+    def score(self, images: np.ndarray, cells: Sequence[Cell]) -> np.ndarray:
+        if not hasattr(self, "segmenter_"):
+            raise RuntimeError("FlowNovelty.score called before fit")
+        images = check_images(images, cells, "flow novelty score")
+        emb = embed_patches(self.segmenter_, images, self.layer_, self.embed_batch_size)
+        n, h, w, d = emb.shape
+        return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)
+
+    def novelty(self, vectors: np.ndarray) -> np.ndarray:
+        """``-log p_Z(z)`` of raw embedding vectors ``(n, D)``, float32 ``(n,)``."""
+        return (-self.log_density(vectors, space="whitened")).astype(np.float32)
+
+    def log_density(
+        self, vectors: np.ndarray, space: Literal["whitened", "projected"] = "whitened"
+    ) -> np.ndarray:
+        """Log-density ``(n,)`` float64 of raw embedding vectors under the fitted model.
+
+        ``whitened``: of ``z`` under the flow (what novelty uses).
+        ``projected``: of the principal coordinates ``y``, i.e. with the
+        whitening Jacobian added; with ``pca_dim`` null (or >= D) this is the
+        density of the embeddings themselves.
+        """
+        if not hasattr(self, "flow_"):
+            raise RuntimeError("FlowNovelty.log_density called before fit")
+        if space not in ("whitened", "projected"):
+            raise UserError(
+                f"flow log-density: space must be 'whitened' or 'projected', got {space!r}"
+            )
+        z = torch.from_numpy(self.whitener_.transform(vectors))
+        with torch.inference_mode():
+            log_p = self.flow_().log_prob(z).double().numpy()
+        if space == "projected":
+            log_p = log_p + self.whitener_.log_det_jacobian
+        return log_p

@@ -1,0 +1,172 @@
+"""kNN novelty estimator: hand-worked scores, small pools, the pool cap, layers, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from support_novelty import (
+    IdentityEmbedder,
+    PatchProjectionSegmenter,
+    grid_for,
+    pool_of,
+    unseen_class_case,
+)
+
+from novelmap.errors import UserError
+from novelmap.interfaces import Cell
+from novelmap_novelty_knn.estimator import KNNNovelty, KNNParams
+
+torch.set_num_threads(1)
+
+
+def unit(deg: float) -> list[float]:
+    rad = np.deg2rad(deg)
+    return [np.cos(rad), np.sin(rad)]
+
+
+def embedding_pool(vectors) -> tuple:
+    """A pool of one "image" whose embedding grid is ``1 x n`` of the given vectors."""
+    emb = np.asarray(vectors, dtype=np.float32)[None, None]  # (1, 1, n, D)
+    pool = pool_of(emb, np.zeros(emb.shape[:3], dtype=np.int64))
+    return pool, grid_for(pool)
+
+
+def test_score_is_one_minus_mean_cosine_of_k_nearest_worked_by_hand():
+    pool, grid = embedding_pool([unit(0), unit(30), unit(90)])
+    est = KNNNovelty(k=2).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    # Query patches at 10 and 60 degrees (stored with length 2: only direction counts).
+    query = 2 * np.array([[[unit(10), unit(60)]]], dtype=np.float32)  # (1, 1, 2, 2)
+    heat = est.score(query, [Cell(0, 0)])
+    # 10 deg: neighbours 0 (10 deg away) and 30 (20 deg). 60 deg: 30 and 90, both 30 deg away.
+    expected = [[[1 - (np.cos(np.deg2rad(10)) + np.cos(np.deg2rad(20))) / 2,
+                  1 - np.cos(np.deg2rad(30))]]]  # fmt: skip
+    assert heat.shape == (1, 1, 2)
+    np.testing.assert_allclose(heat, expected, atol=1e-6)
+
+
+def test_a_patch_identical_to_a_pool_patch_scores_zero_and_an_opposite_one_two():
+    pool, grid = embedding_pool([unit(120)])
+    est = KNNNovelty(k=1).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    heat = est.score(np.array([[[unit(120), unit(300)]]], dtype=np.float32), [Cell(0, 0)])
+    np.testing.assert_allclose(heat, [[[0.0, 2.0]]], atol=1e-6)
+
+
+def test_pool_smaller_than_k_averages_over_the_whole_pool():
+    pool, grid = embedding_pool([unit(0), unit(90)])
+    est = KNNNovelty(k=20).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    heat = est.score(np.array([[[unit(0)]]], dtype=np.float32), [Cell(0, 0)])
+    np.testing.assert_allclose(heat, [[[1 - (1 + 0) / 2]]], atol=1e-6)
+    assert est.pool_size_ == 2
+
+
+@pytest.mark.parametrize("backend", ["torch", "faiss_flat", "faiss_ivf", "faiss_hnsw"])
+def test_every_backend_scores_the_hand_case(backend):
+    pool, grid = embedding_pool([unit(a) for a in range(0, 360, 15)])
+    est = KNNNovelty(k=3, backend=backend).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    heat = est.score(np.array([[[unit(5)]]], dtype=np.float32), [Cell(0, 0)])
+    # Neighbours at 0, 15 and 345 degrees: 5, 10 and 20 degrees away.
+    expected = 1 - np.cos(np.deg2rad([5, 10, 20])).mean()
+    np.testing.assert_allclose(heat, [[[expected]]], atol=1e-6)
+
+
+def test_exact_backends_give_identical_heatmaps_on_the_synthetic_case():
+    segmenter, pool, query, _ = unseen_class_case()
+    cells = [Cell(0, i) for i in range(len(query))]
+    heats = [
+        KNNNovelty(backend=b).fit(pool, segmenter, grid=grid_for(pool), seed=0).score(query, cells)
+        for b in ("torch", "faiss_flat")
+    ]
+    np.testing.assert_allclose(heats[0], heats[1], atol=1e-5)
+
+
+def test_pool_cap_is_a_seeded_uniform_subsample():
+    rng = np.random.default_rng(0)
+    vectors = rng.standard_normal((1, 10, 10, 4)).astype(np.float32)  # 100 pool vectors
+    pool = pool_of(vectors, np.zeros((1, 10, 10), dtype=np.int64))
+    fit = lambda seed: KNNNovelty(k=5, max_pool=30).fit(  # noqa: E731
+        pool, IdentityEmbedder(), grid=grid_for(pool), seed=seed
+    )
+    a, b, c = fit(1), fit(1), fit(2)
+    assert a.pool_size_ == 30 and len(np.unique(a.pool_indices_)) == 30
+    np.testing.assert_array_equal(a.pool_indices_, b.pool_indices_)
+    assert not np.array_equal(a.pool_indices_, c.pool_indices_)
+    # Scores equal those of an uncapped estimator fitted on exactly that subsample.
+    kept = vectors.reshape(-1, 4)[a.pool_indices_][None, None]
+    sub = pool_of(kept, np.zeros(kept.shape[:3], dtype=np.int64))
+    ref = KNNNovelty(k=5).fit(sub, IdentityEmbedder(), grid=grid_for(sub), seed=0)
+    query = rng.standard_normal((2, 3, 3, 4)).astype(np.float32)
+    cells = [Cell(0, 0), Cell(0, 1)]
+    np.testing.assert_allclose(a.score(query, cells), ref.score(query, cells), atol=1e-6)
+
+
+def test_cap_above_pool_size_keeps_everything():
+    pool, grid = embedding_pool([unit(0), unit(90)])
+    est = KNNNovelty(max_pool=10).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    assert est.pool_indices_ is None and est.pool_size_ == 2
+
+
+def test_layer_defaults_to_the_segmenter_default_and_can_be_chosen():
+    segmenter, pool, query, _ = unseen_class_case(n_pool=3, n_query=2)
+    cells = [Cell(0, 0), Cell(0, 1)]
+    default = KNNNovelty().fit(pool, segmenter, grid=grid_for(pool), seed=0)
+    assert default.layer_ == "features"
+    wide = KNNNovelty(layer="wide").fit(pool, segmenter, grid=grid_for(pool), seed=0)
+    wide.score(query, cells)
+    assert wide.index_.dim == PatchProjectionSegmenter.LAYERS["wide"]
+    assert segmenter.embed_calls[-1] == (2, "wide")
+
+
+def test_pool_is_embedded_in_batches():
+    segmenter, pool, _, _ = unseen_class_case(n_pool=7)
+    KNNNovelty(embed_batch_size=3).fit(pool, segmenter, grid=grid_for(pool), seed=0)
+    assert [n for n, _ in segmenter.embed_calls] == [3, 3, 1]
+
+
+def test_heatmap_shape_follows_the_embedding_grid():
+    segmenter, pool, query, _ = unseen_class_case(n_pool=2, n_query=3)
+    est = KNNNovelty().fit(pool, segmenter, grid=grid_for(pool), seed=0)
+    heat = est.score(query, [Cell(0, i) for i in range(3)])
+    assert heat.shape == (3, 8, 8) and heat.dtype == np.float32
+    assert (heat >= 0).all() and (heat <= 2).all()
+
+
+def test_errors_name_what_was_expected():
+    pool, grid = embedding_pool([unit(0)])
+    est = KNNNovelty()
+    with pytest.raises(RuntimeError, match="before fit"):
+        est.score(np.zeros((1, 1, 1, 2), np.float32), [Cell(0, 0)])
+    est.fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    with pytest.raises(UserError, match="2 images but 1 cells"):
+        est.score(np.zeros((2, 1, 1, 2), np.float32), [Cell(0, 0)])
+    with pytest.raises(UserError, match=r"shape \(N, H, W, C\)"):
+        est.score(np.zeros((1, 2), np.float32), [Cell(0, 0)])
+    with pytest.raises(UserError, match="queries have dimension 3, the pool has 2"):
+        est.score(np.zeros((1, 1, 1, 3), np.float32), [Cell(0, 0)])
+    nan_pool = pool_of(np.full((1, 1, 1, 2), np.nan, np.float32), np.zeros((1, 1, 1), np.int64))
+    with pytest.raises(UserError, match="NaN or infinite"):
+        KNNNovelty().fit(nan_pool, IdentityEmbedder(), grid=grid, seed=0)
+    empty = pool_of(np.zeros((0, 1, 1, 2), np.float32), np.zeros((0, 1, 1), np.int64))
+    with pytest.raises(UserError, match="no images"):
+        KNNNovelty().fit(empty, IdentityEmbedder(), grid=grid, seed=0)
+
+
+def test_params_validate_and_build_the_estimator():
+    params = KNNParams(k=5, backend="faiss_hnsw")
+    est = KNNNovelty(**params.model_dump())
+    assert est.k == 5 and est.backend == "faiss_hnsw" and est.layer is None
+    with pytest.raises(ValueError, match="k"):
+        KNNParams(k=0)
+    with pytest.raises(ValueError, match="backend"):
+        KNNParams(backend="annoy")
+
+
+def test_neighbours_an_approximate_search_misses_are_left_out_of_the_mean():
+    angles = np.r_[np.linspace(-5, 5, 40), np.linspace(85, 95, 40)]
+    pool, grid = embedding_pool([unit(a) for a in angles])
+    est = KNNNovelty(k=60, backend="faiss_ivf", nlist=2, nprobe=1)
+    est.fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    heat = est.score(np.array([[[unit(0)]]], dtype=np.float32), [Cell(0, 0)])
+    # Only the 40 vectors of the probed list are found: the mean is over those.
+    expected = 1 - np.cos(np.deg2rad(np.linspace(-5, 5, 40))).mean()
+    np.testing.assert_allclose(heat, [[[expected]]], atol=1e-6)
