@@ -7,8 +7,9 @@ between the convolution and the ReLU) and a 2x2 max-pool after each block
 is VGG-16's 64-128-256-512-512 and ``width=0.125`` is 8-16-32-64-64.
 
 The head follows Long, Shelhamer and Darrell (2015): ``fc6``/``fc7`` as
-convolutions with dropout, a class score layer on them and 1x1 score layers on
-``pool4`` and ``pool3``; the stride-32 scores are upsampled 2x and added to the
+convolutions with dropout (no batch norm, as in VGG-16-BN's classifier), a
+class score layer on them and 1x1 score layers on ``pool4`` and ``pool3``;
+the stride-32 scores are upsampled 2x and added to the
 pool4 scores, upsampled 2x again and added to the pool3 scores, then upsampled
 8x to the input size. Two deviations, both because the cells are small:
 ``fc6`` is a 3x3 convolution instead of 7x7 (``pool5`` of a 128 px cell is
@@ -176,7 +177,9 @@ class FCN8s(nn.Module):
         pool3_channels = scaled_channels(VGG16_BLOCKS[2][1], width)
         pool4_channels = scaled_channels(VGG16_BLOCKS[3][1], width)
         fc = scaled_channels(VGG16_FC, width)
-        self.fc6 = ConvUnit(channels, fc, batch_norm)
+        # No batch norm in fc6/fc7, as in VGG-16-BN's classifier: dropout regularises
+        # them, and pool5 of a 32 px tile is 1x1, which a batch of one cannot normalise.
+        self.fc6 = ConvUnit(channels, fc, batch_norm=False)
         self.drop6 = GeneratorDropout(dropout)
         self.fc7 = nn.Conv2d(fc, fc, 1)
         self.drop7 = GeneratorDropout(dropout)
@@ -202,9 +205,11 @@ class FCN8s(nn.Module):
         """Initialise every parameter and buffer (also after ``to_empty``).
 
         Convolutions: Kaiming normal (fan out, ReLU), zero bias, as VGG in
-        torchvision. The pool3/pool4 score layers start at zero, as in FCN's
-        staged training: the net starts as FCN-32s and the skips learn how
-        much finer detail to add. Upsampling starts as bilinear interpolation.
+        torchvision. The three score layers start at zero, as in FCN: the
+        untrained net predicts the uniform distribution (loss ``ln K``)
+        instead of confident noise, and the pool3/pool4 skips start silent
+        and learn how much finer detail to add. Upsampling starts as
+        bilinear interpolation.
         """
         for module in self.modules():
             if isinstance(module, nn.Conv2d):
@@ -219,8 +224,8 @@ class FCN8s(nn.Module):
                 module.bias.zero_()
             elif isinstance(module, Upsample):
                 module.reset_bilinear()
-        for skip in (self.score_pool4, self.score_pool3):
-            skip.weight.zero_()
+        for score in (self.score_fr, self.score_pool4, self.score_pool3):
+            score.weight.zero_()
 
     def forward(
         self, x: torch.Tensor, features: Iterable[str] = ()
@@ -283,9 +288,7 @@ def empty_fcn8s(
     return net.to_empty(device="cpu")
 
 
-def build_fcn8s(
-    in_channels: int, n_classes: int, generator: torch.Generator, **options
-) -> FCN8s:
+def build_fcn8s(in_channels: int, n_classes: int, generator: torch.Generator, **options) -> FCN8s:
     """An initialised FCN-8s on the CPU, its weights drawn from ``generator`` only.
 
     ``options`` are ``FCN8s``'s keyword arguments (width, batch_norm, ...).

@@ -33,7 +33,7 @@ class FCNParams(BaseModel):
     lr: float = Field(1e-3, gt=0, description="learning rate")
     momentum: float = Field(0.9, ge=0, lt=1, description="momentum (sgd only)")
     weight_decay: float = Field(1e-4, ge=0, description="L2 weight decay")
-    epochs: int = Field(15, ge=1, description="maximum number of passes over the training share")
+    epochs: int = Field(20, ge=1, description="maximum number of passes over the training share")
     max_steps: int | None = Field(
         None, ge=1, description="maximum number of optimiser steps (None: epochs decide)"
     )

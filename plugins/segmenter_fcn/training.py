@@ -10,6 +10,7 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 import torch.nn.functional as F
+import torch.utils.deterministic
 
 from novelmap.errors import UserError
 
@@ -119,7 +120,10 @@ def augment_batch(
     for xi, yi, code in zip(x, y, codes, strict=True):
         if square:
             quarter_turns, mirror = code % 4, code >= 4
-            xi, yi = torch.rot90(xi, quarter_turns, (-2, -1)), torch.rot90(yi, quarter_turns, (-2, -1))
+            xi, yi = (
+                torch.rot90(xi, quarter_turns, (-2, -1)),
+                torch.rot90(yi, quarter_turns, (-2, -1)),
+            )
             if mirror:
                 xi, yi = xi.flip(-1), yi.flip(-1)
         else:
@@ -163,18 +167,25 @@ def torch_runtime(threads: int | None, deterministic: bool = False) -> Iterator[
 
     Both are process-wide settings; restoring them keeps a segmenter from
     changing how other components (another estimator, the tests) run.
+    Deterministic mode by default also fills every new tensor with NaN to
+    expose reads of uninitialised memory, a debugging aid that costs about a
+    tenth of a training step here; it is switched off for the block.
     """
+    fill = torch.utils.deterministic
     old_threads = torch.get_num_threads()
     old_det = torch.are_deterministic_algorithms_enabled()
     old_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    old_fill = fill.fill_uninitialized_memory
     try:
         if threads is not None:
             torch.set_num_threads(threads)
         if deterministic:
             torch.use_deterministic_algorithms(True, warn_only=True)
+            fill.fill_uninitialized_memory = False
         yield
     finally:
         if threads is not None:
             torch.set_num_threads(old_threads)
         if deterministic:
             torch.use_deterministic_algorithms(old_det, warn_only=old_warn)
+            fill.fill_uninitialized_memory = old_fill

@@ -1,0 +1,436 @@
+"""``FCNSegmenter``: the ``Segmenter`` interface around the FCN-8s network.
+
+Data handling, in order:
+
+* Images arrive as float32 ``(N, H, W, C)`` in ``[0, 1]``. Each band is
+  normalised with the mean and standard deviation of all pixels of the pool
+  given to ``fit`` (stored with the model and in checkpoints); a warm-started
+  ``fit`` keeps the statistics of the first one, so the weights it continues
+  from keep seeing the inputs they were trained on.
+* Images are padded at the bottom and right to a multiple of 32 by edge
+  replication (labels with the ignore index), and outputs are cropped back.
+* ``embed`` returns post-ReLU activations (the paper takes conv5_1
+  activations) as ``(N, h, w, D)`` with ``h = ceil(H / stride)``: the cells of
+  the feature grid that see at least one real (non-padding) pixel.
+
+Training: cross-entropy with ``ignore_index`` and optional inverse-frequency
+class weights; a random dihedral symmetry per cell as augmentation; Adam or
+SGD; at most ``epochs`` passes and ``max_steps`` steps. With ``val_fraction >
+0`` a random share of the pool is held out, training stops after ``patience``
+epochs without a lower validation loss, and the weights of the best epoch are
+kept. Every random draw (initialisation, split, shuffling, augmentation,
+dropout) comes from one ``torch.Generator`` seeded with ``fit``'s ``seed``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from novelmap.errors import UserError
+from novelmap.interfaces import EpochCallback, Segmenter
+from novelmap_segmenter_fcn.network import (
+    LAYER_NAMES,
+    LAYER_STRIDES,
+    OUTPUT_STRIDE,
+    FCN8s,
+    build_fcn8s,
+    empty_fcn8s,
+)
+from novelmap_segmenter_fcn.params import FCNParams
+from novelmap_segmenter_fcn.training import (
+    augment_batch,
+    band_statistics,
+    check_images,
+    check_labels,
+    inverse_frequency_weights,
+    pad_labels,
+    pad_to_multiple,
+    split_validation,
+    to_network_input,
+    torch_runtime,
+)
+
+CHECKPOINT_FORMAT = "novelmap.segmenter.fcn"
+CHECKPOINT_VERSION = 1
+#: Parameters that define the network's shape; a checkpoint's values win on load.
+ARCHITECTURE_PARAMS = ("width", "batch_norm", "dropout", "upsampling")
+
+
+class FCNSegmenter(Segmenter):
+    """FCN-8s segmenter with a VGG-16-style encoder; parameters as in ``FCNParams``.
+
+    Fitted attributes: ``network_`` (the ``FCN8s``), ``in_channels_``,
+    ``n_classes_``, ``ignore_index_``, ``band_mean_`` and ``band_std_``
+    (float32 ``(C,)``), ``history_`` (one dict per epoch: ``epoch``, ``loss``,
+    ``val_loss``, ``steps``), ``best_epoch_`` and ``val_indices_`` (the pool
+    indices held out by the last ``fit``).
+    """
+
+    default_layer = "conv5_1"
+
+    def __init__(
+        self,
+        *,
+        width: float = 0.125,
+        batch_norm: bool = True,
+        dropout: float = 0.1,
+        upsampling: str = "learned",
+        embedding_layer: str = "conv5_1",
+        optimizer: str = "adam",
+        lr: float = 1e-3,
+        momentum: float = 0.9,
+        weight_decay: float = 1e-4,
+        epochs: int = 20,
+        max_steps: int | None = None,
+        batch_size: int = 8,
+        augment: bool = True,
+        class_weights: str = "none",
+        val_fraction: float = 0.1,
+        patience: int = 5,
+        warm_start: bool = False,
+        threads: int | None = None,
+        predict_batch_size: int = 32,
+    ) -> None:
+        self.width = width
+        self.batch_norm = batch_norm
+        self.dropout = dropout
+        self.upsampling = upsampling
+        self.embedding_layer = embedding_layer
+        self.optimizer = optimizer
+        self.lr = lr
+        self.momentum = momentum
+        self.weight_decay = weight_decay
+        self.epochs = epochs
+        self.max_steps = max_steps
+        self.batch_size = batch_size
+        self.augment = augment
+        self.class_weights = class_weights
+        self.val_fraction = val_fraction
+        self.patience = patience
+        self.warm_start = warm_start
+        self.threads = threads
+        self.predict_batch_size = predict_batch_size
+        # The interface's name for the layer embed() uses by default.
+        self.default_layer = embedding_layer
+
+    # -- parameters ---------------------------------------------------------
+    def get_params(self) -> dict:
+        """The constructor parameters, as ``FCNParams`` names them."""
+        return {name: getattr(self, name) for name in FCNParams.model_fields}
+
+    def __repr__(self) -> str:
+        defaults = FCNParams().model_dump()
+        changed = {k: v for k, v in self.get_params().items() if defaults[k] != v}
+        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
+
+    @property
+    def is_fitted(self) -> bool:
+        return getattr(self, "network_", None) is not None
+
+    def _check_fitted(self, what: str) -> FCN8s:
+        if not self.is_fitted:
+            raise RuntimeError(f"{type(self).__name__}.{what}: not fitted; call fit() or load()")
+        return self.network_
+
+    def _architecture(self) -> dict:
+        return {name: getattr(self, name) for name in ARCHITECTURE_PARAMS}
+
+    # -- training -----------------------------------------------------------
+    def fit(
+        self,
+        images: np.ndarray,
+        labels: np.ndarray,
+        *,
+        n_classes: int,
+        ignore_index: int,
+        seed: int,
+        on_epoch: EpochCallback | None = None,
+    ) -> FCNSegmenter:
+        """Train on ``images`` ``(N, H, W, C)`` float in ``[0, 1]`` and ``labels`` ``(N, H, W)``.
+
+        Without ``warm_start`` (or on the first call) the network and the band
+        statistics are built afresh from ``seed``; with it, training continues
+        from the current weights, which must have been fitted on the same band
+        and class counts. ``on_epoch(epoch, loss)`` gets the 1-based epoch and
+        the mean training loss of its batches. The validation split, shuffling,
+        augmentation and dropout all draw from the same ``seed``.
+        """
+        images = check_images(images, "FCNSegmenter.fit")
+        labels = check_labels(labels, images, n_classes, ignore_index, "FCNSegmenter.fit")
+        if not (labels != ignore_index).any():
+            raise UserError("FCNSegmenter.fit: every pixel of the pool has the ignore index")
+        generator = torch.Generator().manual_seed(int(seed))
+        warm = self.warm_start and self.is_fitted
+        if warm and (self.in_channels_, self.n_classes_) != (images.shape[3], n_classes):
+            raise UserError(
+                f"FCNSegmenter.fit with warm_start: the model has {self.in_channels_} bands and "
+                f"{self.n_classes_} classes, the new pool {images.shape[3]} bands and "
+                f"{n_classes} classes"
+            )
+        with torch_runtime(self.threads, deterministic=True):
+            if not warm:
+                self.band_mean_, self.band_std_ = band_statistics(images)
+                self.network_ = build_fcn8s(
+                    images.shape[3], n_classes, generator, **self._architecture()
+                )
+                self.in_channels_, self.n_classes_ = images.shape[3], n_classes
+            self.ignore_index_ = ignore_index
+            weights = None
+            if self.class_weights == "inverse_frequency":
+                weights = torch.from_numpy(
+                    inverse_frequency_weights(labels, n_classes, ignore_index)
+                )
+            x = pad_to_multiple(
+                to_network_input(images, self.band_mean_, self.band_std_), OUTPUT_STRIDE
+            )
+            y = pad_labels(torch.from_numpy(labels), OUTPUT_STRIDE, ignore_index)
+            train_idx, val_idx = split_validation(len(images), self.val_fraction, generator)
+            if not ((y[val_idx] != ignore_index).any() and (y[train_idx] != ignore_index).any()):
+                # Nothing labelled on one side of the split: train on everything,
+                # without early stopping.
+                train_idx, val_idx = np.arange(len(images)), val_idx[:0]
+            self.val_indices_ = val_idx
+            self._train(x, y, train_idx, val_idx, weights, generator, on_epoch)
+        return self
+
+    def _make_optimizer(self, net: FCN8s) -> torch.optim.Optimizer:
+        if self.optimizer == "adam":
+            return torch.optim.Adam(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        if self.optimizer == "sgd":
+            return torch.optim.SGD(
+                net.parameters(), lr=self.lr, momentum=self.momentum, weight_decay=self.weight_decay
+            )
+        raise UserError(f"FCNSegmenter: optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
+
+    def _batches(self, indices: np.ndarray, generator: torch.Generator) -> list[np.ndarray]:
+        """The training indices, shuffled, in batches of ``batch_size``."""
+        order = indices[torch.randperm(len(indices), generator=generator).numpy()]
+        return [order[i : i + self.batch_size] for i in range(0, len(order), self.batch_size)]
+
+    def _train(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        train_idx: np.ndarray,
+        val_idx: np.ndarray,
+        weights: torch.Tensor | None,
+        generator: torch.Generator,
+        on_epoch: EpochCallback | None,
+    ) -> None:
+        net = self.network_
+        optimizer = self._make_optimizer(net)
+        ignore = self.ignore_index_
+        self.history_: list[dict] = []
+        best_loss, best_state, self.best_epoch_ = math.inf, None, None
+        stale, steps = 0, 0
+        net.set_generator(generator)
+        try:
+            for epoch in range(1, self.epochs + 1):
+                net.train()
+                losses = []
+                for batch in self._batches(train_idx, generator):
+                    xb, yb = x[batch], y[batch]
+                    if self.augment:
+                        xb, yb = augment_batch(xb, yb, generator)
+                    if not (yb != ignore).any():
+                        continue  # an all-unlabelled batch has no loss to descend
+                    logits, _ = net(xb)
+                    loss = F.cross_entropy(logits, yb, weight=weights, ignore_index=ignore)
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    optimizer.step()
+                    losses.append(float(loss.detach()))
+                    steps += 1
+                    if self.max_steps is not None and steps >= self.max_steps:
+                        break
+                train_loss = float(np.mean(losses)) if losses else float("nan")
+                val_loss = self._mean_loss(x, y, val_idx, weights) if len(val_idx) else None
+                self.history_.append(
+                    {"epoch": epoch, "loss": train_loss, "val_loss": val_loss, "steps": steps}
+                )
+                if on_epoch is not None:
+                    on_epoch(epoch, train_loss)
+                if val_loss is not None:
+                    if val_loss < best_loss:
+                        best_loss, self.best_epoch_, stale = val_loss, epoch, 0
+                        best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+                    else:
+                        stale += 1
+                    if stale >= self.patience:
+                        break
+                if self.max_steps is not None and steps >= self.max_steps:
+                    break
+        finally:
+            net.set_generator(None)
+            net.eval()
+        if best_state is not None:
+            net.load_state_dict(best_state)
+        else:
+            self.best_epoch_ = len(self.history_)
+
+    @torch.inference_mode()
+    def _mean_loss(
+        self, x: torch.Tensor, y: torch.Tensor, indices: np.ndarray, weights: torch.Tensor | None
+    ) -> float:
+        """Pixel-mean (weighted) cross-entropy over ``indices``, in eval mode."""
+        net = self.network_
+        net.eval()
+        total, norm = 0.0, 0.0
+        for start in range(0, len(indices), self.predict_batch_size):
+            batch = indices[start : start + self.predict_batch_size]
+            logits, _ = net(x[batch])
+            yb = y[batch]
+            total += float(
+                F.cross_entropy(
+                    logits, yb, weight=weights, ignore_index=self.ignore_index_, reduction="sum"
+                )
+            )
+            valid = yb[yb != self.ignore_index_]
+            norm += float(weights[valid].sum()) if weights is not None else float(valid.numel())
+        return total / norm if norm > 0 else float("nan")
+
+    # -- inference ----------------------------------------------------------
+    def _check_layer(self, layer: str | None) -> str:
+        layer = self.embedding_layer if layer is None else layer
+        if layer not in LAYER_STRIDES:
+            raise UserError(
+                f"FCNSegmenter.embed: unknown layer {layer!r}; expected one of {', '.join(LAYER_NAMES)}"
+            )
+        return layer
+
+    def _forward_batches(self, images: np.ndarray, what: str, layer: str | None, logits: bool):
+        """Yield ``(slice, probabilities or None, features or None)`` per batch,
+        cropped to the input size and channels last."""
+        net = self._check_fitted(what)
+        images = check_images(images, f"FCNSegmenter.{what}", bands=self.in_channels_)
+        h, w = images.shape[1:3]
+        if layer is not None:
+            stride = LAYER_STRIDES[layer]
+            fh, fw = -(-h // stride), -(-w // stride)
+        with torch_runtime(self.threads), torch.inference_mode():
+            net.eval()
+            for start in range(0, len(images), self.predict_batch_size):
+                part = slice(start, start + self.predict_batch_size)
+                x = pad_to_multiple(
+                    to_network_input(images[part], self.band_mean_, self.band_std_), OUTPUT_STRIDE
+                )
+                proba = feats = None
+                if logits:
+                    scores, out = net(x, features=() if layer is None else (layer,))
+                    proba = scores[:, :, :h, :w].softmax(dim=1).permute(0, 2, 3, 1)
+                    feats = out.get(layer)
+                else:
+                    feats = net.encode(x, layer)
+                if feats is not None:
+                    feats = feats[:, :, :fh, :fw].permute(0, 2, 3, 1)
+                yield part, proba, feats
+
+    def predict_proba(self, images: np.ndarray) -> np.ndarray:
+        """Softmax probabilities ``(N, H, W, K)`` float32, ``predict_batch_size`` cells at a time."""
+        out = None
+        for part, proba, _ in self._forward_batches(images, "predict_proba", None, logits=True):
+            if out is None:
+                out = np.empty((len(images), *proba.shape[1:]), dtype=np.float32)
+            out[part] = proba.numpy()
+        return out
+
+    def embed(self, images: np.ndarray, layer: str | None = None) -> np.ndarray:
+        """Post-ReLU activations of ``layer`` (default ``embedding_layer``) as
+        ``(N, ceil(H / stride), ceil(W / stride), D)`` float32; the forward pass
+        stops at that layer."""
+        layer = self._check_layer(layer)
+        out = None
+        for part, _, feats in self._forward_batches(images, "embed", layer, logits=False):
+            if out is None:
+                out = np.empty((len(images), *feats.shape[1:]), dtype=np.float32)
+            out[part] = feats.numpy()
+        return out
+
+    def predict_and_embed(
+        self, images: np.ndarray, layer: str | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``predict_proba`` and ``embed`` from one forward pass per batch."""
+        layer = self._check_layer(layer)
+        probas = embeddings = None
+        for part, proba, feats in self._forward_batches(
+            images, "predict_and_embed", layer, logits=True
+        ):
+            if probas is None:
+                probas = np.empty((len(images), *proba.shape[1:]), dtype=np.float32)
+                embeddings = np.empty((len(images), *feats.shape[1:]), dtype=np.float32)
+            probas[part] = proba.numpy()
+            embeddings[part] = feats.numpy()
+        return probas, embeddings
+
+    # -- checkpoints --------------------------------------------------------
+    def save(self, path: str) -> None:
+        """Write the weights, parameters and normalisation statistics with ``torch.save``.
+
+        Everything in the file is a tensor or a plain Python value, so ``load``
+        reads it with ``weights_only=True`` (no code is unpickled).
+        """
+        net = self._check_fitted("save")
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "params": self.get_params(),
+            "in_channels": int(self.in_channels_),
+            "n_classes": int(self.n_classes_),
+            "ignore_index": int(self.ignore_index_),
+            "band_mean": torch.from_numpy(np.asarray(self.band_mean_, dtype=np.float32)),
+            "band_std": torch.from_numpy(np.asarray(self.band_std_, dtype=np.float32)),
+            "history": list(getattr(self, "history_", [])),
+            "best_epoch": getattr(self, "best_epoch_", None),
+            "state_dict": net.state_dict(),
+        }
+        torch.save(payload, os.fspath(path))
+
+    def load(self, path: str) -> FCNSegmenter:
+        """Read a checkpoint written by ``save``.
+
+        The network's shape parameters (``width``, ``batch_norm``, ``dropout``,
+        ``upsampling``) are taken from the checkpoint; training and runtime
+        parameters stay as this instance has them, so a loaded model can be
+        fine-tuned with ``warm_start=True``.
+        """
+        path = os.fspath(path)
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise UserError(f"FCNSegmenter.load: no checkpoint at {path}") from None
+        except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as exc:
+            raise UserError(
+                f"FCNSegmenter.load: {path} is not a readable torch checkpoint ({exc})"
+            ) from None
+        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+            raise UserError(f"FCNSegmenter.load: {path} is not an FCN segmenter checkpoint")
+        if payload.get("version") != CHECKPOINT_VERSION:
+            raise UserError(
+                f"FCNSegmenter.load: {path} has checkpoint version {payload.get('version')}, "
+                f"expected {CHECKPOINT_VERSION}"
+            )
+        for name in ARCHITECTURE_PARAMS:
+            setattr(self, name, payload["params"][name])
+        net = empty_fcn8s(payload["in_channels"], payload["n_classes"], **self._architecture())
+        try:
+            net.load_state_dict(payload["state_dict"])
+        except RuntimeError as exc:
+            raise UserError(
+                f"FCNSegmenter.load: {path} holds weights that do not fit ({exc})"
+            ) from None
+        net.eval()
+        self.network_ = net
+        self.in_channels_ = payload["in_channels"]
+        self.n_classes_ = payload["n_classes"]
+        self.ignore_index_ = payload["ignore_index"]
+        self.band_mean_ = payload["band_mean"].numpy()
+        self.band_std_ = payload["band_std"].numpy()
+        self.history_ = payload["history"]
+        self.best_epoch_ = payload["best_epoch"]
+        return self
