@@ -31,7 +31,11 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     result = novelmap.run(
-        args.config, out=args.out, overrides=args.overrides, progress=not args.quiet, fresh=args.fresh
+        args.config,
+        out=args.out,
+        overrides=args.overrides,
+        progress=not args.quiet,
+        fresh=args.fresh,
     )
     if not args.quiet:
         for r in result.records:
@@ -47,8 +51,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from novelmap.config import load_config
 
     cfg = load_config(args.config, args.overrides)
-    print(f"{args.config}: valid ({cfg.world.name} world, {cfg.segmenter.name} segmenter, "
-          f"{cfg.novelty.name} novelty, {cfg.planner.name} planner, {cfg.missions.count} missions)")
+    print(
+        f"{args.config}: valid ({cfg.world.name} world, {cfg.segmenter.name} segmenter, "
+        f"{cfg.novelty.name} novelty, {cfg.planner.name} planner, {cfg.missions.count} missions)"
+    )
     if args.show:
         import yaml
 
@@ -79,8 +85,10 @@ def cmd_world(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.overrides)
     world = get_registry().build("world", cfg.world.name, cfg.world.params).load()
     h, w = world.survey.shape
-    print(f"{cfg.world.name}: {h} x {w} px, {world.survey.bands} bands, classes "
-          f"{', '.join(world.class_names)}; calibration map: {'yes' if world.calibration else 'no'}")
+    print(
+        f"{cfg.world.name}: {h} x {w} px, {world.survey.bands} bands, classes "
+        f"{', '.join(world.class_names)}; calibration map: {'yes' if world.calibration else 'no'}"
+    )
     if args.png:
         render_world_png(world, args.png, cell_size=cfg.missions.cell_size)
         print(f"wrote {args.png}")
@@ -133,10 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
         "novelty-eval", help="AUROC/AUPR/FPR95 of novelty estimators on a held-out class"
     )
     _add_config_args(p)
-    p.add_argument("--estimators", default="knn,flow,softmax,random",
-                   help="comma-separated novelty plugins (default: %(default)s)")
+    p.add_argument(
+        "--estimators",
+        default="knn,flow,softmax,random",
+        help="comma-separated novelty plugins (default: %(default)s)",
+    )
     p.add_argument("--held-out", help="class left out of the pool (default: the rarest)")
-    p.add_argument("--pool", type=int, default=200, help="pool size in cells (default: %(default)s)")
+    p.add_argument(
+        "--pool", type=int, default=200, help="pool size in cells (default: %(default)s)"
+    )
     p.add_argument("--out", help="directory for novelty_eval.json/.md")
     p.set_defaults(func=cmd_novelty_eval)
 
@@ -163,8 +176,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except Exception:
         traceback.print_exc()
-        print("novelmap: internal error (a bug); please report it with the traceback above",
-              file=sys.stderr)
+        print(
+            "novelmap: internal error (a bug); please report it with the traceback above",
+            file=sys.stderr,
+        )
         return 1
 
 

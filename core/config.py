@@ -24,7 +24,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from novelmap.errors import UserError
 from novelmap.registry import Registry, get_registry
 
-SECTION_KINDS = {"world": "world", "segmenter": "segmenter", "novelty": "novelty", "planner": "planner"}
+#: The plugin of each section when the config names none.
+DEFAULT_PLUGINS = {"world": "synthetic", "segmenter": "fcn", "novelty": "knn", "planner": "ipp"}
+SECTION_KINDS = {
+    "world": "world",
+    "segmenter": "segmenter",
+    "novelty": "novelty",
+    "planner": "planner",
+}
 
 
 class _Strict(BaseModel):
@@ -63,12 +70,18 @@ class MissionsConfig(_Strict):
     def _check_start(cls, value: Any) -> Any:
         if value in ("spread", "fixed"):
             return value
-        ok = isinstance(value, list) and value and all(
-            isinstance(c, list | tuple) and len(c) == 2 and all(type(v) is int for v in c)
-            for c in value
+        ok = (
+            isinstance(value, list)
+            and value
+            and all(
+                isinstance(c, list | tuple) and len(c) == 2 and all(type(v) is int for v in c)
+                for c in value
+            )
         )
         if not ok:
-            raise ValueError(f"expected 'spread', 'fixed' or a list of [row, col] cells, got {value!r}")
+            raise ValueError(
+                f"expected 'spread', 'fixed' or a list of [row, col] cells, got {value!r}"
+            )
         return value
 
 
@@ -88,10 +101,12 @@ class OutputConfig(_Strict):
 
 
 class PipelineConfig(_Strict):
-    world: PluginRef = Field(default_factory=lambda: PluginRef(name="synthetic"))
-    segmenter: PluginRef = Field(default_factory=lambda: PluginRef(name="fcn"))
-    novelty: PluginRef = Field(default_factory=lambda: PluginRef(name="knn"))
-    planner: PluginRef = Field(default_factory=lambda: PluginRef(name="ipp"))
+    world: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["world"]))
+    segmenter: PluginRef = Field(
+        default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["segmenter"])
+    )
+    novelty: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["novelty"]))
+    planner: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["planner"]))
     missions: MissionsConfig = Field(default_factory=MissionsConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
@@ -174,6 +189,11 @@ def load_config(
 
 
 def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
+    data = dict(data)
+    for section, name in DEFAULT_PLUGINS.items():
+        # A section that sets only params (say, from --set) keeps the default plugin.
+        if isinstance(data.get(section), dict) and "name" not in data[section]:
+            data[section] = {"name": name, **data[section]}
     try:
         config = PipelineConfig.model_validate(data)
     except ValidationError as exc:
@@ -191,7 +211,9 @@ def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
         except ValidationError as exc:
             errors.extend(format_errors(exc, spec.params, prefix=(section, "params")))
     try:
-        registry.get("planner", config.missions.bootstrap_planner, where="missions.bootstrap_planner")
+        registry.get(
+            "planner", config.missions.bootstrap_planner, where="missions.bootstrap_planner"
+        )
     except UserError as exc:
         errors.extend(exc.lines)
     if errors:

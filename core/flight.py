@@ -34,13 +34,17 @@ def fly_mission(planner: Planner, spec: MissionSpec, observe: Observe) -> list[C
         nxt = planner.step(observe(here, energy))
         if nxt is None:
             if here != home:
-                raise PlannerError(f"{name} ended the mission at {tuple(here)}, not at home {tuple(home)}")
+                raise PlannerError(
+                    f"{name} ended the mission at {tuple(here)}, not at home {tuple(home)}"
+                )
             return path
         nxt = Cell(int(nxt[0]), int(nxt[1]))
         if not (0 <= nxt.row < rows and 0 <= nxt.col < cols):
             raise PlannerError(f"{name} left the grid: {tuple(here)} -> {tuple(nxt)}")
         if manhattan(here, nxt) != 1:
-            raise PlannerError(f"{name} jumped: {tuple(here)} -> {tuple(nxt)} is not a 4-neighbour move")
+            raise PlannerError(
+                f"{name} jumped: {tuple(here)} -> {tuple(nxt)} is not a 4-neighbour move"
+            )
         if energy < 1 or manhattan(nxt, home) > energy - 1:
             raise PlannerError(
                 f"{name} moved to {tuple(nxt)} with {energy} moves left: it could not get home"

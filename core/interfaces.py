@@ -131,7 +131,7 @@ class Segmenter(ABC):
         return self.predict_proba(images), self.embed(images, layer)
 
     def save(self, path: str) -> None:
-        """Write a checkpoint that ``load`` reads back without executing code."""
+        """Write a checkpoint to exactly ``path`` that ``load`` reads back without executing code."""
         raise NotImplementedError(f"{type(self).__name__} does not save checkpoints")
 
     def load(self, path: str) -> Segmenter:
@@ -242,6 +242,8 @@ class Planner(ABC):
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what ``state_dict`` returned."""
+        if state:
+            raise ValueError(f"{type(self).__name__} keeps no state, but was given {state!r}")
 
 
 KINDS: tuple[str, ...] = ("world", "segmenter", "novelty", "planner")

@@ -2,7 +2,8 @@
 
 The protocol (``novelmap novelty-eval``):
 
-1. pick a held-out class (default: the rarest class of the survey map);
+1. pick a held-out class (default: the rarest class of the survey map that
+   is the majority class of at least three cells);
 2. the pool is ``pool_size`` cells drawn with the run's seed from the cells
    that hold no pixel of that class, so the segmenter and the estimators
    never see it;
@@ -33,8 +34,12 @@ from novelmap.results import json_safe, write_json, write_text
 from novelmap.scoring import score_map
 from novelmap.seeding import derive_rng, derive_seed
 
+MIN_NOVEL_CELLS = 3
 
-def class_fractions(grid: Grid, labels: np.ndarray, n_classes: int, ignore_index: int) -> np.ndarray:
+
+def class_fractions(
+    grid: Grid, labels: np.ndarray, n_classes: int, ignore_index: int
+) -> np.ndarray:
     """``(rows, cols, n_classes)`` share of each class among a cell's labelled pixels."""
     out = np.zeros(grid.shape + (n_classes,), dtype=np.float64)
     for cell in grid.cells():
@@ -57,12 +62,18 @@ def evaluate_novelty(
     registry = registry or get_registry()
     world = registry.build("world", config.world.name, config.world.params).load()
     m = config.missions
-    grid = Grid.for_map(*world.survey.shape, cell_size=m.cell_size, border=m.border, margin=m.margin)
+    grid = Grid.for_map(
+        *world.survey.shape, cell_size=m.cell_size, border=m.border, margin=m.margin
+    )
     frac = class_fractions(grid, world.survey.labels, world.n_classes, world.ignore_index)
     if held_out is None:
-        present = frac.sum(axis=(0, 1))
-        present[present == 0] = np.inf
-        k = int(np.argmin(present))
+        # The rarest class that still dominates a few cells, so novel cells exist.
+        majority_cells = np.bincount(frac.argmax(axis=2).ravel(), minlength=world.n_classes)
+        share = frac.sum(axis=(0, 1))
+        share[majority_cells < MIN_NOVEL_CELLS] = np.inf
+        if not np.isfinite(share).any():
+            raise UserError(f"no class is the majority of {MIN_NOVEL_CELLS} cells; pass --held-out")
+        k = int(np.argmin(share))
     elif held_out in world.class_names:
         k = world.class_names.index(held_out)
     else:
@@ -145,7 +156,9 @@ def report_markdown(report: dict[str, Any]) -> str:
         "|---|---|---|---|",
     ]
     for r in report["results"]:
-        lines.append(f"| {r['estimator']} | {r['auroc']:.3f} | {r['aupr']:.3f} | {r['fpr95']:.3f} |")
+        lines.append(
+            f"| {r['estimator']} | {r['auroc']:.3f} | {r['aupr']:.3f} | {r['fpr95']:.3f} |"
+        )
     return "\n".join(lines) + "\n"
 
 

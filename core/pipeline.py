@@ -51,12 +51,16 @@ class RunResult:
 class MissionLoop:
     """Holds the run's components and carries the labelled pool from mission to mission."""
 
-    def __init__(self, config: PipelineConfig, registry: Registry, store: RunStore, progress: Progress):
+    def __init__(
+        self, config: PipelineConfig, registry: Registry, store: RunStore, progress: Progress
+    ):
         self.config, self.store, self.progress = config, store, progress
         self.world: World = registry.build("world", config.world.name, config.world.params).load()
         survey = self.world.survey
         m = config.missions
-        self.grid = Grid.for_map(*survey.shape, cell_size=m.cell_size, border=m.border, margin=m.margin)
+        self.grid = Grid.for_map(
+            *survey.shape, cell_size=m.cell_size, border=m.border, margin=m.margin
+        )
         self.segmenter = registry.build("segmenter", config.segmenter.name, config.segmenter.params)
         self.estimator = registry.build("novelty", config.novelty.name, config.novelty.params)
         self.planner = registry.build("planner", config.planner.name, config.planner.params)
@@ -69,7 +73,9 @@ class MissionLoop:
     def restore(self, records: list[dict[str, Any]]) -> None:
         """Pick up after the last finished mission of an interrupted run."""
         for r in records:
-            self.pool_cells.extend(Cell(*c) for c in self.store.read_path(r["mission"])["collected"])
+            self.pool_cells.extend(
+                Cell(*c) for c in self.store.read_path(r["mission"])["collected"]
+            )
         last = records[-1]
         self.segmenter.load(str(self.store.state_path("segmenter.pt")))
         state = json.loads(self.store.state_path("planners.json").read_text())
@@ -82,8 +88,12 @@ class MissionLoop:
     def run_mission(self, mission: int) -> dict[str, Any]:
         cfg, grid, survey = self.config, self.grid, self.world.survey
         model_ready = self.thresholds is not None
-        planner = self.planner if (model_ready or not self.planner.requires_novelty) else self.bootstrap
-        planner_name = cfg.planner.name if planner is self.planner else cfg.missions.bootstrap_planner
+        planner = (
+            self.planner if (model_ready or not self.planner.requires_novelty) else self.bootstrap
+        )
+        planner_name = (
+            cfg.planner.name if planner is self.planner else cfg.missions.bootstrap_planner
+        )
         start = mission_start(cfg.missions.start, cfg.missions.fixed_start, grid.shape, mission)
         spec = MissionSpec(
             grid_shape=grid.shape,
@@ -164,7 +174,9 @@ class MissionLoop:
             "pixel_accuracy": scores["pixel_accuracy"],
             "iou": dict(zip(self.world.class_names, scores["iou"], strict=True)),
             "confusion": scores["confusion"],
-            "pool_class_pixels": dict(zip(self.world.class_names, self._class_pixels(pool), strict=True)),
+            "pool_class_pixels": dict(
+                zip(self.world.class_names, self._class_pixels(pool), strict=True)
+            ),
             "alpha": alpha,
             "beta": beta,
             "calibration": calibration_source,
@@ -178,7 +190,9 @@ class MissionLoop:
                 "patch_novelty": patch_novelty.astype(np.float16),
             }
         self._save_state(mission)
-        self.store.write_mission(record, [list(c) for c in path], [list(c) for c in collected], maps)
+        self.store.write_mission(
+            record, [list(c) for c in path], [list(c) for c in collected], maps
+        )
         return record
 
     # -- pieces -------------------------------------------------------------------
@@ -196,7 +210,10 @@ class MissionLoop:
 
     def _refit_novelty(self, mission: int) -> None:
         self.estimator.fit(
-            self._pool(), self.segmenter, grid=self.grid, seed=derive_seed(self.config.seed, mission, "novelty")
+            self._pool(),
+            self.segmenter,
+            grid=self.grid,
+            seed=derive_seed(self.config.seed, mission, "novelty"),
         )
 
     def _calibrate(self) -> str:
@@ -204,7 +221,9 @@ class MissionLoop:
         q = self.config.evaluation.quantiles
         calib = self.world.calibration
         if calib is not None and calib.shape == self.world.survey.shape:
-            _, values = score_map(self.estimator, self.grid, calib, self.config.evaluation.batch_size)
+            _, values = score_map(
+                self.estimator, self.grid, calib, self.config.evaluation.batch_size
+            )
             self.thresholds = novelty_thresholds(values, q)
             return "calibration map"
         cells = self.pool_cells
@@ -221,7 +240,9 @@ class MissionLoop:
             self.segmenter.save(str(self.store.mission_dir(mission) / "segmenter.pt"))
         write_json(
             self.store.state_path("planners.json"),
-            json_safe({"planner": self.planner.state_dict(), "bootstrap": self.bootstrap.state_dict()}),
+            json_safe(
+                {"planner": self.planner.state_dict(), "bootstrap": self.bootstrap.state_dict()}
+            ),
         )
 
 

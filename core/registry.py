@@ -79,7 +79,9 @@ class Registry:
                 prev = self._specs[kind][name].distribution
                 raise RuntimeError(f"{kind} plugin {name!r} registered twice ({prev} and {dist})")
             if params.model_config.get("extra") != "forbid":
-                raise RuntimeError(f"{kind} plugin {name!r}: its params model must forbid extra keys")
+                raise RuntimeError(
+                    f"{kind} plugin {name!r}: its params model must forbid extra keys"
+                )
             self._specs[kind][name] = PluginSpec(kind, name, factory, params, description, dist)
 
         return register
@@ -109,7 +111,9 @@ class Registry:
         return self.get(kind, name).build(params)
 
 
-def make_plugin_manager(autoload: bool | None = None) -> tuple[pluggy.PluginManager, dict[str, str]]:
+def make_plugin_manager(
+    autoload: bool | None = None,
+) -> tuple[pluggy.PluginManager, dict[str, str]]:
     """A PluginManager with novelmap's hookspecs and the entry-point plugins loaded.
 
     Returns the manager and, per plugin name, the distribution that provided it.

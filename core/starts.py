@@ -15,7 +15,10 @@ def spread_starts(grid_shape: tuple[int, int]) -> list[Cell]:
 
 
 def mission_start(
-    start: str | list, fixed_start: tuple[int, int] | None, grid_shape: tuple[int, int], mission: int
+    start: str | list,
+    fixed_start: tuple[int, int] | None,
+    grid_shape: tuple[int, int],
+    mission: int,
 ) -> Cell:
     """The start (home) cell of ``mission`` (1-based); lists and spread starts cycle."""
     if start == "spread":

@@ -130,13 +130,15 @@ class NearestClassMeanSegmenter(Segmenter):
         return np.concatenate([mean, std], axis=-1)
 
     def save(self, path: str) -> None:
-        np.savez(
-            path,
-            means=self.means_,
-            variance=self.variance_,
-            present=self.present_,
-            in_channels=self.in_channels_,
-        )
+        # Write to a file object: np.savez would append ".npz" to a bare path.
+        with open(path, "wb") as fh:
+            np.savez(
+                fh,
+                means=self.means_,
+                variance=self.variance_,
+                present=self.present_,
+                in_channels=self.in_channels_,
+            )
 
     def load(self, path: str) -> NearestClassMeanSegmenter:
         with np.load(path, allow_pickle=False) as f:

@@ -436,7 +436,6 @@ def test_an_out_of_range_parameter_of_the_example_names_its_bounds(plugin_env, t
 
 
 @pytest.mark.slow
-@pytest.mark.skip(reason="enabled by the lead once the pipeline lands")
 def test_a_pipeline_runs_with_the_example_estimator(plugin_env, tmp_path):
     config = _write_config(
         tmp_path / "pipeline.yaml",

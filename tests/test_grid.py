@@ -72,7 +72,10 @@ def test_neighbours_in_nesw_order_and_clipped():
     assert grid.neighbours((2, 3)) == [Cell(1, 3), Cell(2, 2)]
 
 
-@given(st.tuples(st.integers(0, 20), st.integers(0, 20)), st.tuples(st.integers(0, 20), st.integers(0, 20)))
+@given(
+    st.tuples(st.integers(0, 20), st.integers(0, 20)),
+    st.tuples(st.integers(0, 20), st.integers(0, 20)),
+)
 def test_straight_path_is_shortest_and_connected(a, b):
     path = straight_path(a, b)
     assert path[0] == Cell(*a) and path[-1] == Cell(*b)

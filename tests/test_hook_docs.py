@@ -212,7 +212,6 @@ def test_the_example_planner_obeys_the_flight_rules_on_every_energy(doc_registry
     assert path[:4] == [Cell(2, 0), Cell(2, 1), Cell(2, 2), Cell(2, 3)]
 
 
-@pytest.mark.skip(reason="enabled by the lead once the pipeline lands")
 def test_the_reference_examples_run_a_pipeline_together(doc_registry, tmp_path, caplog):
     config = {
         "world": {"name": "checkerboard", "params": {"size": 128, "square": 32}},

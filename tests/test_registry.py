@@ -20,7 +20,9 @@ class Loose(BaseModel):
 
 def _plugin(**hooks):
     """A plugin object (hashable, as pluggy needs) carrying the given hook implementations."""
-    return type("FakePlugin", (), {name: staticmethod(hookimpl(fn)) for name, fn in hooks.items()})()
+    return type(
+        "FakePlugin", (), {name: staticmethod(hookimpl(fn)) for name, fn in hooks.items()}
+    )()
 
 
 def _registry(*plugins, provided_by=None):
@@ -87,7 +89,9 @@ def test_a_misspelt_hook_is_caught(monkeypatch):
 
 def test_a_plugin_that_fails_to_import_names_itself(monkeypatch):
     _fake_entry_points(monkeypatch, [_EntryPoint("broken", ImportError("no module x"), "dist-x")])
-    with pytest.raises(UserError, match="plugin 'broken' from distribution 'dist-x' failed to import"):
+    with pytest.raises(
+        UserError, match="plugin 'broken' from distribution 'dist-x' failed to import"
+    ):
         registry.make_plugin_manager(autoload=True)
 
 
@@ -95,7 +99,8 @@ def test_autoload_off_keeps_only_the_builtins(monkeypatch):
     own = _plugin(novelmap_register_planners=lambda register: register("own", dict, Params))
     other = _plugin(novelmap_register_planners=lambda register: register("other", dict, Params))
     _fake_entry_points(
-        monkeypatch, [_EntryPoint("own", own, "novelmap"), _EntryPoint("other", other, "third-party")]
+        monkeypatch,
+        [_EntryPoint("own", own, "novelmap"), _EntryPoint("other", other, "third-party")],
     )
     pm, provided = registry.make_plugin_manager(autoload=False)
     assert provided == {"own": "novelmap"}
@@ -109,4 +114,6 @@ def test_builtins_register_through_entry_points():
         assert spec.distribution == "novelmap"
         assert spec.params.model_config.get("extra") == "forbid"
         for name, field in spec.params.model_fields.items():
-            assert field.description, f"{spec.kind} {spec.name}: parameter {name} has no description"
+            assert field.description, (
+                f"{spec.kind} {spec.name}: parameter {name} has no description"
+            )

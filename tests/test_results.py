@@ -35,7 +35,9 @@ def test_missions_round_trip_and_completion(tmp_path):
     store.begin({"seed": 0}, "abc", "0.1", fresh=False)
     assert not store.is_complete
     store.write_mission({"mission": 1, "miou": 0.5}, [[0, 0]], [[0, 0]], {"m": np.eye(2)})
-    store.write_mission({"mission": 2, "miou": float("nan")}, [[0, 0], [0, 1], [0, 0]], [[0, 1]], None)
+    store.write_mission(
+        {"mission": 2, "miou": float("nan")}, [[0, 0], [0, 1], [0, 0]], [[0, 1]], None
+    )
     assert [r["mission"] for r in store.records()] == [1, 2]
     assert store.records()[1]["miou"] is None
     assert store.read_path(2)["collected"] == [[0, 1]]

@@ -1,0 +1,135 @@
+"""Every bad config gets one clear line, naming where in the file the problem is."""
+
+import pytest
+
+from novelmap.config import apply_overrides, load_config
+from novelmap.errors import UserError
+
+BAD = [
+    (
+        {"planner": {"name": "ipp", "params": {"visted_penalty": 2}}},
+        "planner.params.visted_penalty: unknown parameter; did you mean 'visited_penalty'?",
+    ),
+    ({"missions": {"count": "five"}}, "missions.count: expected an integer >= 1, got 'five'"),
+    ({"missions": {"count": 0}}, "missions.count: expected an integer >= 1, got 0"),
+    ({"missions": {"cont": 3}}, "missions.cont: unknown key; did you mean 'count'?"),
+    ({"plannr": {"name": "ipp"}}, "plannr: unknown key; did you mean 'planner'?"),
+    (
+        {"novelty": {"name": "knnn"}},
+        "novelty.name: unknown novelty plugin 'knnn'; did you mean 'knn'? "
+        "(registered: flow, knn, random, softmax)",
+    ),
+    (
+        {"novelty": {"name": "knn", "params": {"k": 0}}},
+        "novelty.params.k: expected an integer >= 1, got 0",
+    ),
+    ({"missions": {"border": "wrap"}}, "missions.border: expected 'drop' or 'pad', got 'wrap'"),
+    (
+        {"missions": {"start": "everywhere"}},
+        "missions.start: expected 'spread', 'fixed' or a list of [row, col] cells, got 'everywhere'",
+    ),
+    ({"output": {"save_maps": "maybe"}}, "output.save_maps: expected true or false, got 'maybe'"),
+    ({"seed": -1}, "seed: expected an integer >= 0, got -1"),
+    ({"planner": {"name": 3}}, "planner.name: expected a string, got 3"),
+    ({"planner": "ipp"}, "planner: expected a mapping, got 'ipp'"),
+    (
+        {"missions": {"bootstrap_planner": "lawnmower"}},
+        "missions.bootstrap_planner: unknown planner plugin 'lawnmower'; did you mean "
+        "'big_lawnmower'? (registered: big_lawnmower, ipp, oracle, random_walk, small_lawnmower)",
+    ),
+]
+
+
+@pytest.mark.parametrize(("config", "line"), BAD, ids=[line.split(":")[0] for _, line in BAD])
+def test_bad_config_gets_its_line(config, line):
+    with pytest.raises(UserError) as err:
+        load_config(config)
+    assert err.value.lines == (line,)
+
+
+def test_several_problems_give_several_lines():
+    with pytest.raises(UserError) as err:
+        load_config({"missions": {"count": 0, "energy": "lots"}, "planner": {"name": "ipq"}})
+    assert len(err.value.lines) == 2  # pydantic errors come first, plugin names after
+    with pytest.raises(UserError) as err:
+        load_config({"planner": {"name": "ipq"}, "novelty": {"name": "knm"}})
+    assert [line.split(":")[0] for line in err.value.lines] == ["novelty.name", "planner.name"]
+
+
+def test_an_empty_config_is_the_default_pipeline():
+    cfg = load_config({})
+    assert (cfg.world.name, cfg.segmenter.name, cfg.novelty.name, cfg.planner.name) == (
+        "synthetic",
+        "fcn",
+        "knn",
+        "ipp",
+    )
+    assert cfg.novelty.params["k"] == 20  # plugin defaults are filled in
+    assert cfg.missions.count == 5
+
+
+def test_a_section_without_a_name_keeps_the_default_plugin():
+    cfg = load_config({"novelty": {"params": {"k": 5}}})
+    assert cfg.novelty.name == "knn" and cfg.novelty.params["k"] == 5
+
+
+def test_only_a_planner_is_a_complete_pipeline(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("planner:\n  name: small_lawnmower\n")
+    cfg = load_config(path)
+    assert cfg.planner.name == "small_lawnmower" and cfg.world.name == "synthetic"
+
+
+def test_yaml_syntax_error_names_file_and_line(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("missions:\n  count: 3\n  energy: [1, 2\n")
+    with pytest.raises(UserError) as err:
+        load_config(path)
+    (line,) = err.value.lines
+    assert line.startswith(f"{path}:4: YAML syntax error: ")
+
+
+def test_missing_file_and_non_mapping(tmp_path):
+    with pytest.raises(UserError, match=r"nope.yaml: no such file"):
+        load_config(tmp_path / "nope.yaml")
+    path = tmp_path / "list.yaml"
+    path.write_text("- a\n- b\n")
+    with pytest.raises(UserError, match="expected a mapping of sections, got a list"):
+        load_config(path)
+
+
+def test_overrides_reach_any_key_and_parse_yaml_values():
+    data = apply_overrides(
+        {"missions": {"count": 5}},
+        [
+            "missions.count=3",
+            "planner.params.gradient_gain=2.5",
+            "missions.start=[[1, 2]]",
+            "seed=7",
+        ],
+    )
+    assert data == {
+        "missions": {"count": 3, "start": [[1, 2]]},
+        "planner": {"params": {"gradient_gain": 2.5}},
+        "seed": 7,
+    }
+    cfg = load_config({}, ["planner.params.gradient_gain=2.5"])
+    assert cfg.planner.params["gradient_gain"] == 2.5
+
+
+@pytest.mark.parametrize("item", ["missions.count", "=3", "missions..count=3"])
+def test_malformed_override(item):
+    with pytest.raises(UserError, match="expected path.to.key=value"):
+        apply_overrides({}, [item])
+
+
+def test_override_through_a_value_is_refused():
+    with pytest.raises(UserError, match="'seed' is not a section"):
+        apply_overrides({"seed": 1}, ["seed.x=2"])
+
+
+def test_config_hash_ignores_the_output_section():
+    a = load_config({"output": {"dir": "a"}})
+    b = load_config({"output": {"dir": "b"}})
+    c = load_config({"seed": 1})
+    assert a.config_hash() == b.config_hash() != c.config_hash()

@@ -1,0 +1,130 @@
+"""End-to-end runs of the mission loop on a tiny built-in world."""
+
+import json
+
+import numpy as np
+import pytest
+from pydantic import BaseModel, ConfigDict
+from support_segmenters import NearestClassMeanSegmenter
+
+from novelmap import hookimpl
+from novelmap.pipeline import run_pipeline
+from novelmap.registry import get_registry
+
+TINY = {
+    "world": {"name": "synthetic", "params": {"height": 256, "width": 256, "seed": 1}},
+    "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
+    "missions": {"count": 2, "energy": 6, "cell_size": 64},
+    "threads": 1,
+}
+
+
+def _without_times(records):
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in records]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    return run_pipeline(TINY, out=tmp_path_factory.mktemp("tiny") / "run")
+
+
+def test_two_missions_leave_a_complete_run_directory(tiny_run):
+    root = tiny_run.run_dir
+    assert (root / "COMPLETE").is_file()
+    r1, r2 = tiny_run.records
+    assert r1["planner"] == "small_lawnmower"  # no model yet: ipp falls back
+    assert r2["planner"] == "ipp"
+    assert [r["mission"] for r in tiny_run.records] == [1, 2]
+    assert r1["start"] != r2["start"]  # spread starts
+    assert r2["labelled_images"] == r1["labelled_images"] + r2["new_images"]
+    for r in tiny_run.records:
+        assert 0.0 <= r["miou"] <= 1.0
+        assert r["alpha"] <= r["beta"]
+        assert r["calibration"] == "calibration map"
+        assert r["path_length"] <= 6
+        assert set(r["iou"]) == {"other", "grass", "tree", "sand", "water"}
+        assert np.asarray(r["confusion"]).shape == (5, 5)
+        path = json.loads((root / "missions" / f"{r['mission']:03d}" / "path.json").read_text())
+        assert path["path"][0] == path["path"][-1] == r["start"]
+        assert len(path["collected"]) == r["new_images"]
+    maps = np.load(root / "missions" / "002" / "maps.npz")
+    assert maps["prediction"].shape == (256, 256)
+    assert maps["cell_novelty"].shape == (4, 4)
+    assert maps["patch_novelty"].shape == (4 * 4, 4 * 4)  # 64 px cells -> 4 x 4 conv5_1 patches
+    saved = json.loads((root / "run.json").read_text())
+    assert saved["status"] == "complete"
+
+
+def test_same_config_and_seed_give_the_same_numbers(tiny_run, tmp_path):
+    again = run_pipeline(TINY, out=tmp_path / "again")
+    assert _without_times(again.records) == _without_times(tiny_run.records)
+
+
+def test_a_finished_run_is_returned_not_redone(tiny_run):
+    before = (tiny_run.run_dir / "metrics.jsonl").stat().st_mtime_ns
+    result = run_pipeline(TINY, out=tiny_run.run_dir)
+    assert (tiny_run.run_dir / "metrics.jsonl").stat().st_mtime_ns == before
+    assert result.records == tiny_run.records
+
+
+class _Killer:
+    """Interrupts the run right after mission 1 is stored, like a Ctrl-C would."""
+
+    @hookimpl
+    def novelmap_mission_finished(self, record):
+        if record["mission"] == 1:
+            raise KeyboardInterrupt
+
+
+def test_an_interrupted_run_resumes_and_loses_nothing(tiny_run, tmp_path):
+    registry = get_registry()
+    killer = _Killer()
+    registry.pm.register(killer)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_pipeline(TINY, out=tmp_path / "run")
+    finally:
+        registry.pm.unregister(killer)
+    assert not (tmp_path / "run" / "COMPLETE").exists()
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
+    resumed = run_pipeline(TINY, out=tmp_path / "run")
+    assert _without_times(resumed.records) == _without_times(tiny_run.records)
+
+
+class _NoParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class _SwapSegmenter:
+    @hookimpl
+    def novelmap_register_segmenters(self, register):
+        register("nearest_mean", NearestClassMeanSegmenter, _NoParams, "test: per-pixel rule")
+
+
+def test_another_segmenter_runs_the_whole_pipeline(tmp_path):
+    from novelmap.registry import Registry, make_plugin_manager
+
+    pm, provided = make_plugin_manager(autoload=False)
+    pm.register(_SwapSegmenter(), name="swap")
+    registry = Registry(pm, provided)
+    config = {**TINY, "segmenter": {"name": "nearest_mean"}, "novelty": {"name": "knn"}}
+    result = run_pipeline(config, out=tmp_path / "run", registry=registry)
+    assert [r["planner"] for r in result.records] == ["small_lawnmower", "ipp"]
+    assert result.records[-1]["miou"] > 0.1
+
+
+def test_without_a_calibration_map_the_seen_cells_calibrate(tmp_path):
+    config = {
+        **TINY,
+        "world": {"name": "synthetic", "params": {**TINY["world"]["params"], "calibration": False}},
+    }
+    result = run_pipeline(config, out=tmp_path / "run")
+    assert result.records[0]["calibration"].startswith("survey cells seen so far")
+
+
+def test_the_return_leg_can_stay_unannotated(tmp_path):
+    config = {**TINY, "missions": {**TINY["missions"], "count": 1, "collect_return_path": False}}
+    full = {**TINY, "missions": {**TINY["missions"], "count": 1}}
+    less = run_pipeline(config, out=tmp_path / "less").records[0]
+    more = run_pipeline(full, out=tmp_path / "more").records[0]
+    assert less["new_images"] < more["new_images"]
