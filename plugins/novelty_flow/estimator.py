@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from novelmap.embedding import check_images, embed_patches
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
@@ -70,41 +71,6 @@ class FlowParams(BaseModel):
     embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
 
 
-def embed_patches(
-    segmenter: Segmenter, images: np.ndarray, layer: str | None, batch_size: int
-) -> np.ndarray:
-    """``(N, h, w, D)`` float32 embeddings of ``images``, ``batch_size`` images per call."""
-    parts = []
-    for i in range(0, len(images), batch_size):
-        batch = images[i : i + batch_size]
-        out = np.asarray(segmenter.embed(batch, layer), dtype=np.float32)
-        if out.ndim != 4 or out.shape[0] != len(batch):
-            raise UserError(
-                f"flow novelty: segmenter.embed returned shape {out.shape} for {len(batch)} "
-                "images; expected (N, h, w, D)"
-            )
-        parts.append(out)
-    emb = np.concatenate(parts)
-    if not np.isfinite(emb).all():
-        raise UserError(
-            f"flow novelty: the segmenter's embeddings of layer {layer!r} hold NaN or "
-            "infinite values (did its training diverge?)"
-        )
-    return emb
-
-
-def check_images(images: np.ndarray, cells: Sequence[Cell] | None, where: str) -> np.ndarray:
-    """``images`` as an ``(N, H, W, C)`` array, with one cell per image if cells are given."""
-    images = np.asarray(images)
-    if images.ndim != 4:
-        raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
-    if len(images) == 0:
-        raise UserError(f"{where}: no images; expected at least one")
-    if cells is not None and len(cells) != len(images):
-        raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
-    return images
-
-
 class FlowNovelty(NoveltyEstimator):
     """Negative log-density of a MAF on PCA-whitened embeddings (see module docstring)."""
 
@@ -142,7 +108,7 @@ class FlowNovelty(NoveltyEstimator):
     ) -> FlowNovelty:
         images = check_images(pool.images, None, "flow novelty fit (labelled pool)")
         layer = self.layer if self.layer is not None else segmenter.default_layer
-        emb = embed_patches(segmenter, images, layer, self.embed_batch_size)
+        emb = embed_patches(segmenter, images, layer, self.embed_batch_size, "flow novelty")
         self.fit_vectors(emb.reshape(-1, emb.shape[-1]), seed=seed)
         self.segmenter_ = segmenter
         self.layer_ = layer
@@ -184,7 +150,9 @@ class FlowNovelty(NoveltyEstimator):
         if not hasattr(self, "segmenter_"):
             raise RuntimeError("FlowNovelty.score called before fit")
         images = check_images(images, cells, "flow novelty score")
-        emb = embed_patches(self.segmenter_, images, self.layer_, self.embed_batch_size)
+        emb = embed_patches(
+            self.segmenter_, images, self.layer_, self.embed_batch_size, "flow novelty"
+        )
         n, h, w, d = emb.shape
         return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)
 

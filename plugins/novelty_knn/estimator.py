@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.errors import UserError
+from novelmap.embedding import check_images, embed_patches
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
 from novelmap_novelty_knn.search import CosineIndex, build_index
@@ -56,41 +56,6 @@ class KNNParams(BaseModel):
     hnsw_m: int = Field(32, ge=2, description="faiss_hnsw: graph links per node (M)")
     ef_construction: int = Field(128, ge=1, description="faiss_hnsw: beam width while building")
     ef_search: int = Field(128, ge=1, description="faiss_hnsw: beam width while searching")
-
-
-def embed_patches(
-    segmenter: Segmenter, images: np.ndarray, layer: str | None, batch_size: int
-) -> np.ndarray:
-    """``(N, h, w, D)`` float32 embeddings of ``images``, ``batch_size`` images per call."""
-    parts = []
-    for i in range(0, len(images), batch_size):
-        batch = images[i : i + batch_size]
-        out = np.asarray(segmenter.embed(batch, layer), dtype=np.float32)
-        if out.ndim != 4 or out.shape[0] != len(batch):
-            raise UserError(
-                f"knn novelty: segmenter.embed returned shape {out.shape} for {len(batch)} "
-                "images; expected (N, h, w, D)"
-            )
-        parts.append(out)
-    emb = np.concatenate(parts)
-    if not np.isfinite(emb).all():
-        raise UserError(
-            f"knn novelty: the segmenter's embeddings of layer {layer!r} hold NaN or "
-            "infinite values (did its training diverge?)"
-        )
-    return emb
-
-
-def check_images(images: np.ndarray, cells: Sequence[Cell] | None, where: str) -> np.ndarray:
-    """``images`` as an ``(N, H, W, C)`` array, with one cell per image if cells are given."""
-    images = np.asarray(images)
-    if images.ndim != 4:
-        raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
-    if len(images) == 0:
-        raise UserError(f"{where}: no images; expected at least one")
-    if cells is not None and len(cells) != len(images):
-        raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
-    return images
 
 
 class KNNNovelty(NoveltyEstimator):
@@ -125,7 +90,7 @@ class KNNNovelty(NoveltyEstimator):
     def fit(self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int) -> KNNNovelty:
         images = check_images(pool.images, None, "knn novelty fit (labelled pool)")
         layer = self.layer if self.layer is not None else segmenter.default_layer
-        emb = embed_patches(segmenter, images, layer, self.embed_batch_size)
+        emb = embed_patches(segmenter, images, layer, self.embed_batch_size, "knn novelty")
         vectors = emb.reshape(-1, emb.shape[-1])
         self.pool_indices_ = self._subsample(len(vectors), seed)
         if self.pool_indices_ is not None:
@@ -157,7 +122,9 @@ class KNNNovelty(NoveltyEstimator):
         if not hasattr(self, "index_"):
             raise RuntimeError("KNNNovelty.score called before fit")
         images = check_images(images, cells, "knn novelty score")
-        emb = embed_patches(self.segmenter_, images, self.layer_, self.embed_batch_size)
+        emb = embed_patches(
+            self.segmenter_, images, self.layer_, self.embed_batch_size, "knn novelty"
+        )
         n, h, w, d = emb.shape
         return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)
 

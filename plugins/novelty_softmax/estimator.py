@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from novelmap.embedding import check_images
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
@@ -75,18 +76,6 @@ def pool_patches(pixels: np.ndarray, patch_grid: int | None) -> np.ndarray:
         torch.from_numpy(pixels)[:, None], (patch_grid, patch_grid)
     )
     return pooled[:, 0].numpy()
-
-
-def check_images(images: np.ndarray, cells: Sequence[Cell], where: str) -> np.ndarray:
-    """``images`` as an ``(N, H, W, C)`` array with ``N >= 1``, one cell per image."""
-    images = np.asarray(images)
-    if images.ndim != 4:
-        raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
-    if len(images) == 0:
-        raise UserError(f"{where}: no images; expected at least one")
-    if len(cells) != len(images):
-        raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
-    return images
 
 
 class SoftmaxNovelty(NoveltyEstimator):

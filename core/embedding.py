@@ -1,0 +1,52 @@
+"""Helpers for estimators that work on a segmenter's embeddings.
+
+They live in the core because several plugins need them and plugins do not
+import each other.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from novelmap.errors import UserError
+from novelmap.interfaces import Cell, Segmenter
+
+
+def check_images(images: np.ndarray, cells: Sequence[Cell] | None, where: str) -> np.ndarray:
+    """``images`` as an ``(N, H, W, C)`` array, with one cell per image if cells are given."""
+    images = np.asarray(images)
+    if images.ndim != 4:
+        raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
+    if len(images) == 0:
+        raise UserError(f"{where}: no images; expected at least one")
+    if cells is not None and len(cells) != len(images):
+        raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
+    return images
+
+
+def embed_patches(
+    segmenter: Segmenter, images: np.ndarray, layer: str | None, batch_size: int, who: str
+) -> np.ndarray:
+    """``(N, h, w, D)`` float32 embeddings of ``images``, ``batch_size`` images per call.
+
+    ``who`` names the caller in error messages (e.g. ``"knn novelty"``).
+    """
+    parts = []
+    for i in range(0, len(images), batch_size):
+        batch = images[i : i + batch_size]
+        out = np.asarray(segmenter.embed(batch, layer), dtype=np.float32)
+        if out.ndim != 4 or out.shape[0] != len(batch):
+            raise UserError(
+                f"{who}: segmenter.embed returned shape {out.shape} for {len(batch)} "
+                "images; expected (N, h, w, D)"
+            )
+        parts.append(out)
+    emb = np.concatenate(parts)
+    if not np.isfinite(emb).all():
+        raise UserError(
+            f"{who}: the segmenter's embeddings of layer {layer!r} hold NaN or "
+            "infinite values (did its training diverge?)"
+        )
+    return emb
