@@ -1,7 +1,8 @@
 """The ``novelmap`` command: argument parsing and exit codes, calling the library.
 
 Exit codes: 0 success, 2 user error (one line per problem on stderr, no
-traceback), 1 internal error (a bug: the traceback is shown), 130 interrupted.
+traceback), 1 internal error (a bug: the traceback is shown), 3 a matrix
+finished but some of its runs failed (listed at the end), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -153,13 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="directory for novelty_eval.json/.md")
     p.set_defaults(func=cmd_novelty_eval)
 
-    for add in _EXTRA_COMMANDS:
-        add(sub)
+    from novelmap.experiments_cli import add_commands
+
+    add_commands(sub)  # matrix, summarize, report
     return parser
-
-
-# Commands defined in other modules add themselves here (experiments, reports, benchmarks).
-_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,150 @@
+"""The experiment commands of ``novelmap``: ``matrix``, ``summarize`` and ``report``.
+
+``novelmap.cli`` adds them with :func:`add_commands`. Each command function
+takes the parsed arguments and returns the exit code; user errors are raised
+as ``UserError`` for the CLI to print. ``matrix`` exits with 0 when every run
+is complete and with 3 when any run failed (the others still ran; each
+failure's traceback is in its run directory's ``FAILED`` file).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+EXIT_RUNS_FAILED = 3
+
+
+def cmd_matrix(args: argparse.Namespace) -> int:
+    from novelmap.executors import make_executor
+    from novelmap.matrix import dry_run_lines, load_matrix, resolve_runs, run_matrix
+
+    matrix = load_matrix(args.config, output=args.out)
+    # Every run's config is validated before anything runs: a typo fails in seconds.
+    runs = resolve_runs(matrix)
+    if args.dry_run:
+        for line in dry_run_lines(runs):
+            print(line)
+        print(f"{len(runs)} runs in {matrix.output}; all configs valid")
+        return 0
+    executor = make_executor(args.executor, args.workers, args.ray_address)
+    outcome = run_matrix(
+        matrix,
+        runs,
+        executor,
+        resume=args.resume,
+        progress=not args.quiet,
+        echo=None if args.quiet else print,
+    )
+    return 0 if not outcome.failed else EXIT_RUNS_FAILED
+
+
+def cmd_summarize(args: argparse.Namespace) -> int:
+    from novelmap.summary import summarize, write_summary
+
+    summary = summarize(args.matrix_dir, target=args.target)
+    csv_path, md_path = write_summary(summary)
+    print(f"wrote {csv_path} and {md_path}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from novelmap.report import write_report
+
+    report = write_report(args.dir, mission=args.mission, out=args.out, target=args.target)
+    print(f"wrote {report}")
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _miou(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an mIoU between 0 and 1, got {text!r}"
+        ) from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected an mIoU between 0 and 1, got {value}")
+    return value
+
+
+def add_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``matrix``, ``summarize`` and ``report`` to the ``novelmap`` command."""
+    p = subparsers.add_parser(
+        "matrix",
+        help="run an ablation matrix (every combination of its axes)",
+        description="Expand a matrix YAML into runs, validate them all, then run those not complete. "
+        "Exit code 1 if any run failed (the others still ran).",
+    )
+    p.add_argument("config", help="matrix YAML")
+    p.add_argument(
+        "--executor",
+        choices=["local", "ray"],
+        default="local",
+        help="where runs execute (default: local)",
+    )
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="runs at once (default: one per core); 1 runs them in this process",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a matrix directory: skip complete runs, redo the others",
+    )
+    p.add_argument(
+        "--dry-run", action="store_true", help="list and validate the runs without running anything"
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="join this Ray cluster (default: start a local one)",
+    )
+    p.add_argument(
+        "--out", default=None, metavar="DIR", help="matrix directory (default: the file's output)"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no closing summary")
+    p.set_defaults(func=cmd_matrix)
+
+    p = subparsers.add_parser("summarize", help="statistics over seeds: summary.csv and summary.md")
+    p.add_argument("matrix_dir", help="a matrix directory written by `novelmap matrix`")
+    p.add_argument(
+        "--target",
+        type=_miou,
+        default=0.5,
+        help="mIoU for the images-to-target column (default: 0.5)",
+    )
+    p.set_defaults(func=cmd_summarize)
+
+    p = subparsers.add_parser(
+        "report", help="figures and report.md for a matrix or a run directory"
+    )
+    p.add_argument("dir", help="a matrix directory or a run directory")
+    p.add_argument(
+        "--mission", type=_positive_int, default=3, help="mission the map figures show (default: 3)"
+    )
+    p.add_argument(
+        "--out", default=None, metavar="DIR", help="where to write (default: DIR/report)"
+    )
+    p.add_argument(
+        "--target",
+        type=_miou,
+        default=0.5,
+        help="mIoU for the images-to-target column (default: 0.5)",
+    )
+    p.set_defaults(func=cmd_report)
+
+
+__all__ = ["EXIT_RUNS_FAILED", "add_commands", "cmd_matrix", "cmd_report", "cmd_summarize"]

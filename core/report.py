@@ -1,0 +1,514 @@
+"""Figures and one Markdown page from stored results: ``novelmap report DIR``.
+
+``DIR`` is a matrix directory (``matrix.json``) or one run directory. The
+report reads the run store only, never runs a pipeline; the ground truth comes
+from loading each run's world through the registry. Written into
+``DIR/report/`` (or ``out``):
+
+* ``miou.png``: mIoU over missions and over labelled images, one line per
+  method with its 95 % confidence band over seeds (the paper's Fig. 4);
+* ``maps_mission<N>.png``: per method (its first complete run), after
+  mission N: the cells visited in mission N over the map, the predicted map,
+  the ground truth and the novelty over the whole site, with mission N's path
+  (the paper's Fig. 5);
+* ``novel_cell_mission<N>.png``: per method, the most novel cell the drone
+  visited in mission N as the planner saw it, with the heatmap's mean gradient
+  as an arrow (the paper's Figs. 1 and 3);
+* ``report.md``, which ties them together with the summary tables.
+
+Every map panel is drawn in grid coordinates (cell ``(row, col)`` centred on
+``x = col, y = row``), the convention of ``novelmap.path_render``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from novelmap.errors import UserError
+from novelmap.grid import Grid
+from novelmap.heatmap import cell_novelty, heatmap_gradient
+from novelmap.interfaces import Cell
+from novelmap.matrix import MATRIX_JSON, canonical
+from novelmap.path_render import plot_path
+from novelmap.registry import Registry, get_registry
+from novelmap.results import RunStore, write_text
+from novelmap.scoring import cell_heatmap
+from novelmap.summary import (
+    Method,
+    RunData,
+    Summary,
+    group_methods,
+    load_runs,
+    markdown_tables,
+    summarize,
+)
+from novelmap.world_render import IGNORE_COLOUR, class_colours
+
+#: Maps are block-averaged to at most this many pixels a side before plotting.
+MAX_MAP_PX = 800
+DPI = 110
+
+
+@dataclass
+class Series:
+    """What one line of the report stands for: a method and the runs it pools."""
+
+    label: str
+    runs: list[RunData]
+    colour: Any
+
+
+def method_colours(n: int) -> list[Any]:
+    """One distinct colour per method, the same in every figure of a report."""
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if n <= 10 else "tab20"]
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
+# -- loading --------------------------------------------------------------------------
+
+
+class _Worlds:
+    """Loads each distinct world once: a report often draws many runs of one world."""
+
+    def __init__(self, registry: Registry) -> None:
+        self.registry = registry
+        self._cache: dict[str, Any] = {}
+
+    def get(self, config: dict[str, Any]):
+        ref = config.get("world") or {}
+        key = canonical(ref)
+        if key not in self._cache:
+            self._cache[key] = self.registry.build(
+                "world", ref["name"], ref.get("params") or {}
+            ).load()
+        return self._cache[key]
+
+
+def _grid(world, config: dict[str, Any]) -> Grid:
+    m = config.get("missions") or {}
+    return Grid.for_map(
+        *world.survey.shape,
+        cell_size=m.get("cell_size", 128),
+        border=m.get("border", "drop"),
+        margin=m.get("margin", 0),
+    )
+
+
+def _mission_of(run: RunData, mission: int) -> int:
+    return max(1, min(mission, len(run.records)))
+
+
+# -- pictures of maps ------------------------------------------------------------------------
+
+
+def _grid_area(array: np.ndarray, grid: Grid, fill: float) -> np.ndarray:
+    """``array`` cut or padded to the pixels the grid covers (what the pipeline predicts)."""
+    h, w = grid.rows * grid.cell_size, grid.cols * grid.cell_size
+    out = np.full((h, w) + array.shape[2:], fill, dtype=array.dtype)
+    sh, sw = min(h, array.shape[0]), min(w, array.shape[1])
+    out[:sh, :sw] = array[:sh, :sw]
+    return out
+
+
+def _step(shape: tuple[int, ...]) -> int:
+    return max(1, math.ceil(max(shape[:2]) / MAX_MAP_PX))
+
+
+def rgb_image(image: np.ndarray) -> np.ndarray:
+    """The first three bands as RGB (one band as grey), block-averaged for display."""
+    bands = image[..., :3] if image.shape[-1] >= 3 else np.repeat(image[..., :1], 3, axis=-1)
+    k = _step(bands.shape)
+    h, w = (bands.shape[0] // k) * k, (bands.shape[1] // k) * k
+    small = bands[:h, :w].reshape(h // k, k, w // k, k, 3).mean(axis=(1, 3)) if k > 1 else bands
+    return np.clip(small, 0.0, 1.0)
+
+
+def label_image(labels: np.ndarray, class_names: Sequence[str], ignore_index: int) -> np.ndarray:
+    """Class ids as the worlds' class colours; ignored pixels in the ignore colour."""
+    colours = class_colours(class_names)
+    lut = np.tile(np.asarray(IGNORE_COLOUR, dtype=np.float64) / 255.0, (256, 1))
+    for i, name in enumerate(class_names[:255]):
+        lut[i] = np.asarray(colours[name], dtype=np.float64) / 255.0
+    k = _step(labels.shape)
+    ids = np.asarray(labels[k // 2 :: k, k // 2 :: k] if k > 1 else labels).astype(np.int64)
+    ids = np.where((ids < 0) | (ids > 255) | (ids == ignore_index), 255, ids)
+    return lut[ids]
+
+
+def _show(ax, picture: np.ndarray, grid: Grid, **kwargs):
+    extent = (-0.5, grid.cols - 0.5, grid.rows - 0.5, -0.5)
+    return ax.imshow(picture, extent=extent, interpolation="nearest", **kwargs)
+
+
+def _shade_cells(
+    ax, cells: Sequence[tuple[int, int]], colour: str = "white", alpha: float = 0.45
+) -> None:
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    squares = [Rectangle((c - 0.5, r - 0.5), 1.0, 1.0) for r, c in cells]
+    ax.add_collection(PatchCollection(squares, facecolor=colour, edgecolor="none", alpha=alpha))
+
+
+def _tidy(ax) -> None:
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_xlabel("")
+    ax.set_ylabel("")
+
+
+def _class_legend(fig, class_names: Sequence[str]) -> None:
+    from matplotlib.patches import Patch
+
+    colours = class_colours(class_names)
+    handles = [Patch(color=np.asarray(colours[n]) / 255.0, label=n) for n in class_names]
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=min(len(handles), 8), frameon=False
+    )
+
+
+# -- figures ------------------------------------------------------------------------------------
+
+
+def _figure(width: float, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _curve(
+    runs: Sequence[RunData], x_key: str | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean curve and its band over ``runs``: x (mission or mean labelled images), mean, low, high."""
+    from novelmap.summary import mean_interval
+
+    missions = max(len(r.records) for r in runs)
+    xs, mean, low, high = [], [], [], []
+    for k in range(missions):
+        recs = [r.records[k] for r in runs if len(r.records) > k]
+        miou = mean_interval([rec.get("miou") for rec in recs])
+        if miou is None:
+            continue
+        xs.append(k + 1 if x_key is None else float(np.mean([rec[x_key] for rec in recs])))
+        mean.append(miou.mean)
+        low.append(miou.low if miou.low is not None else miou.mean)
+        high.append(miou.high if miou.high is not None else miou.mean)
+    return np.array(xs), np.array(mean), np.array(low), np.array(high)
+
+
+def plot_miou(series: Sequence[Series], path: Path) -> Path:
+    """mIoU over missions and over labelled images, with 95 % bands (Fig. 4)."""
+    fig = _figure(11.0, 4.4)
+    axes = fig.subplots(1, 2)
+    for s in series:
+        for ax, x_key in zip(axes, (None, "labelled_images"), strict=True):
+            x, mean, low, high = _curve(s.runs, x_key)
+            ax.plot(
+                x,
+                mean,
+                marker="o",
+                markersize=4,
+                color=s.colour,
+                label=f"{s.label} (n={len(s.runs)})",
+            )
+            if len(s.runs) > 1:
+                # mIoU lives in [0, 1]; a t interval of few seeds reaches past it.
+                low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+                ax.fill_between(x, low, high, color=s.colour, alpha=0.18, linewidth=0)
+    axes[0].set_xlabel("mission")
+    axes[0].xaxis.get_major_locator().set_params(integer=True)
+    axes[1].set_xlabel("labelled images (mean over runs)")
+    for ax in axes:
+        ax.set_ylabel("mIoU on the whole map")
+        ax.grid(alpha=0.3)
+    axes[0].set_title("mIoU after each mission")
+    axes[1].set_title("mIoU against annotation effort")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), frameon=False)
+    fig.savefig(path)
+    return path
+
+
+def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, path: Path) -> Path:
+    """Per method after ``mission``: path over the map, prediction, truth, novelty (Fig. 5)."""
+    fig = _figure(15.0, 3.9 * len(series) + 1.0)
+    axes = fig.subplots(len(series), 4, squeeze=False)
+    class_names: list[str] = []
+    for row, s in zip(axes, series, strict=True):
+        run = s.runs[0]
+        n = _mission_of(run, mission)
+        world = worlds.get(run.config)
+        grid = _grid(world, run.config)
+        truth_map = (
+            world.test
+            if (run.config.get("evaluation") or {}).get("map") == "test"
+            else world.survey
+        )
+        store = RunStore(run.run_dir)
+        flown = store.read_path(n)["path"]
+        earlier = [tuple(c) for m in range(1, n) for c in run.collected(m)]
+        maps = store.read_maps(n) if run.maps_file(n).is_file() else {}
+        class_names = list(world.class_names)
+
+        _show(row[0], rgb_image(_grid_area(world.survey.image, grid, 0.0)), grid)
+        _shade_cells(row[0], earlier)
+        plot_path(row[0], flown, grid.shape)
+        row[0].set_title(f"{s.label}\nmission {n}: path (earlier labels shaded)", fontsize=9)
+        if "prediction" in maps:
+            pred = label_image(maps["prediction"], world.class_names, world.ignore_index)
+            _show(row[1], pred, grid)
+        row[1].set_title(f"prediction after mission {n}", fontsize=9)
+        truth = _grid_area(truth_map.labels, grid, world.ignore_index)
+        _show(row[2], label_image(truth, world.class_names, world.ignore_index), grid)
+        row[2].set_title("ground truth", fontsize=9)
+        novelty = maps.get("patch_novelty", maps.get("cell_novelty"))
+        if novelty is not None:
+            image = plot_path(
+                row[3], flown, grid.shape, background=np.asarray(novelty, dtype=np.float32)
+            )
+            fig.colorbar(image, ax=row[3], shrink=0.8, label="novelty")
+        row[3].set_title(f"novelty after mission {n}\n(what mission {n + 1} plans on)", fontsize=9)
+        for ax in row:
+            _tidy(ax)
+            if not ax.has_data():
+                ax.text(
+                    0.5,
+                    0.5,
+                    "not stored\n(output.save_maps: false)",
+                    ha="center",
+                    va="center",
+                    transform=ax.transAxes,
+                )
+    _class_legend(fig, class_names)
+    fig.savefig(path)
+    return path
+
+
+def most_novel_visit(run: RunData, mission: int) -> tuple[tuple[int, int], np.ndarray] | None:
+    """The visited cell of ``mission`` with the highest novelty under the model it flew
+    with (mission - 1's maps), and that model's whole patch field; ``None`` without one."""
+    if mission < 2 or not run.maps_file(mission - 1).is_file():
+        return None
+    maps = RunStore(run.run_dir).read_maps(mission - 1)
+    if "patch_novelty" not in maps or "cell_novelty" not in maps:
+        return None
+    novelty = maps["cell_novelty"]
+    visited = dict.fromkeys(tuple(c) for c in RunStore(run.run_dir).read_path(mission)["path"])
+    cell = max(visited, key=lambda c: float(novelty[c]))
+    return cell, np.asarray(maps["patch_novelty"], dtype=np.float32)
+
+
+def plot_novel_cells(
+    series: Sequence[Series], mission: int, worlds: _Worlds, path: Path
+) -> Path | None:
+    """Per method: the most novel visited cell, its labels, its heatmap and gradient (Figs. 1, 3)."""
+    picks = []
+    for s in series:
+        run = s.runs[0]
+        n = max(2, _mission_of(run, mission))
+        found = most_novel_visit(run, n) if n <= len(run.records) else None
+        if found is not None:
+            picks.append((s, run, n, *found))
+    if not picks:
+        return None
+    fig = _figure(11.0, 3.7 * len(picks) + 1.0)
+    axes = fig.subplots(len(picks), 3, squeeze=False)
+    class_names: list[str] = []
+    for row, (s, run, n, cell, field) in zip(axes, picks, strict=True):
+        world = worlds.get(run.config)
+        grid = _grid(world, run.config)
+        class_names = list(world.class_names)
+        heat = cell_heatmap(field, grid.shape, Cell(*cell)).astype(np.float64)
+        d_row, d_col = heatmap_gradient(heat)
+        row[0].imshow(rgb_image(grid.cell_image(world.survey, cell)), interpolation="nearest")
+        row[0].set_title(f"{s.label}\nmission {n}, cell {cell}: image", fontsize=9)
+        labels = grid.cell_labels(world.survey, cell, world.ignore_index)
+        row[1].imshow(
+            label_image(labels, world.class_names, world.ignore_index), interpolation="nearest"
+        )
+        row[1].set_title("ground truth", fontsize=9)
+        vmin, vmax = float(np.nanmin(field)), float(np.nanmax(field))
+        image = row[2].imshow(heat, cmap="magma", vmin=vmin, vmax=vmax, interpolation="nearest")
+        _gradient_arrow(row[2], heat, vmax - vmin, d_row, d_col)
+        row[2].set_title(
+            f"heatmap: D = {cell_novelty(heat):.3f}, gradient ({d_row:+.3f}, {d_col:+.3f})",
+            fontsize=9,
+        )
+        fig.colorbar(image, ax=row[2], shrink=0.8, label=f"novelty (model after mission {n - 1})")
+        for ax in row:
+            _tidy(ax)
+    _class_legend(fig, class_names)
+    fig.savefig(path)
+    return path
+
+
+def _gradient_arrow(ax, heat: np.ndarray, field_range: float, d_row: float, d_col: float) -> None:
+    """The mean gradient as an arrow from the heatmap's centre.
+
+    Its length grows with the gradient, reaching 45 % of the heatmap's side
+    for a ramp that climbs the whole map's novelty range across the cell; it
+    never drops below 15 % so that the direction stays visible.
+    """
+    norm = math.hypot(d_row, d_col)
+    if norm == 0 or not math.isfinite(norm):
+        return
+    h, w = heat.shape
+    side = min(h, w)
+    full_ramp = field_range / max(side - 1, 1)
+    length = side * (0.15 + 0.30 * min(1.0, norm / full_ramp if full_ramp > 0 else 1.0))
+    centre = ((w - 1) / 2, (h - 1) / 2)
+    tip = (centre[0] + length * d_col / norm, centre[1] + length * d_row / norm)
+    ax.annotate(
+        "",
+        xy=tip,
+        xytext=centre,
+        arrowprops={
+            "arrowstyle": "-|>,head_width=0.5,head_length=0.8",
+            "color": "#39d0ff",
+            "lw": 3,
+        },
+    )
+
+
+# -- the page ----------------------------------------------------------------------------------------
+
+
+def _series_of_matrix(directory: Path) -> tuple[list[Series], dict[str, Any]]:
+    meta, runs = load_runs(directory)
+    methods: list[Method] = [m for m in group_methods(runs) if m.runs]
+    if not methods:
+        raise UserError(f"{directory}: no complete run to report on yet")
+    colours = method_colours(len(methods))
+    return [Series(m.label, m.runs, c) for m, c in zip(methods, colours, strict=True)], meta
+
+
+def _series_of_run(directory: Path) -> list[Series]:
+    run = RunData(directory.name, directory)
+    if not run.records:
+        raise UserError(f"{directory}: the run has no finished mission yet")
+    label = f"{run.planner} + {(run.config.get('novelty') or {}).get('name', '?')}"
+    return [Series(label, [run], method_colours(1)[0])]
+
+
+def write_report(
+    directory: str | Path,
+    mission: int = 3,
+    out: str | Path | None = None,
+    target: float = 0.5,
+    registry: Registry | None = None,
+) -> Path:
+    """Draw every figure and write ``report.md``; returns its path."""
+    directory = Path(directory)
+    if mission < 1:
+        raise UserError(f"--mission: expected a mission number >= 1, got {mission}")
+    is_matrix = (directory / MATRIX_JSON).is_file()
+    if not is_matrix and not (directory / "run.json").is_file():
+        raise UserError(
+            f"{directory}: neither a matrix directory ({MATRIX_JSON}) nor a run directory (run.json)"
+        )
+    out = Path(out) if out is not None else directory / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    worlds = _Worlds(registry or get_registry())
+    if is_matrix:
+        series, meta = _series_of_matrix(directory)
+        summary = summarize(directory, target)
+    else:
+        series, meta, summary = _series_of_run(directory), {}, None
+
+    figures = [plot_miou(series, out / "miou.png")]
+    figures.append(plot_mission_maps(series, mission, worlds, out / f"maps_mission{mission}.png"))
+    figures.append(
+        plot_novel_cells(series, mission, worlds, out / f"novel_cell_mission{mission}.png")
+    )
+    page = _page(directory, out, series, mission, figures, summary, meta.get("description") or "")
+    report = out / "report.md"
+    write_text(report, page)
+    return report
+
+
+def _page(
+    directory: Path,
+    out: Path,
+    series: list[Series],
+    mission: int,
+    figures: list[Path | None],
+    summary: Summary | None,
+    description: str,
+) -> str:
+    miou_png, maps_png, cell_png = figures
+    lines = [f"# Report on {directory}", ""]
+    if description:
+        lines += [description, ""]
+    n_runs = sum(len(s.runs) for s in series)
+    lines += [f"{len(series)} method(s), {n_runs} complete run(s).", ""]
+    lines += [
+        "## mIoU",
+        "",
+        f"![mIoU over missions and labelled images]({miou_png.relative_to(out)})",
+        "",
+        "Mean over each method's runs; the band is the 95 % Student-t confidence interval, cut to "
+        "[0, 1] (none for a single run). Right: against the mean number of labelled images after each mission.",
+        "",
+        f"## The map after mission {mission}",
+        "",
+        f"![paths, predictions, ground truth and novelty]({maps_png.relative_to(out)})",
+        "",
+        "One row per method (its first run). Left to right: the mission's path over the map, with the "
+        "cells labelled in earlier missions shaded and the cells visited outlined; the segmenter's "
+        "prediction after retraining; the ground truth; the novelty of every patch under the model "
+        "refitted after the mission, with the same path. A run with fewer missions shows its last.",
+        "",
+    ]
+    if cell_png is not None:
+        lines += [
+            f"## What the drone saw: the most novel cell of mission {max(2, mission)}",
+            "",
+            f"![most novel visited cell]({cell_png.relative_to(out)})",
+            "",
+            "The visited cell whose novelty was highest under the model the mission flew with (refitted "
+            "after the previous mission): its image, its ground truth and its patch heatmap, on the colour "
+            "scale of the whole map. The arrow is the heatmap's mean gradient, which the planner follows "
+            "towards more novelty: its direction, and a length that grows with its size (values in the title).",
+            "",
+        ]
+    else:
+        lines += [
+            "No novelty heatmaps to show: they need a mission after the first and stored maps.",
+            "",
+        ]
+    if summary is not None:
+        lines += ["## Tables", "", *markdown_tables(summary)]
+        lines += [
+            "Definitions and the CSV: `novelmap summarize` writes `summary.md` and `summary.csv`.",
+            "",
+        ]
+    else:
+        lines += ["## Missions", "", *_run_table(series[0].runs[0])]
+    return "\n".join(lines)
+
+
+def _run_table(run: RunData) -> list[str]:
+    lines = [
+        "| mission | planner | labelled images | mIoU | alpha | beta |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in run.records:
+        cells = [r.get("miou"), r.get("alpha"), r.get("beta")]
+        text = [f"{v:.3f}" if isinstance(v, int | float) else "–" for v in cells]
+        lines.append(
+            f"| {r['mission']} | {r.get('planner', '')} | {r.get('labelled_images', '')} | "
+            + " | ".join(text)
+            + " |"
+        )
+    return lines + [""]

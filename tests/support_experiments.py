@@ -1,0 +1,241 @@
+"""Fixtures for the experiment tests: a registry of toy plugins, hand-made run
+directories and a fast fake run function that writes what a real run writes.
+
+The toy plugins carry the built-in names the config defaults refer to
+(``synthetic``, ``fcn``, ``knn``, ``ipp``, ``small_lawnmower``, ...), so a
+matrix validates against them without torch or the real plugins.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pluggy
+from pydantic import BaseModel, ConfigDict, Field
+
+import novelmap
+from novelmap import hookspecs
+from novelmap.grid import straight_path
+from novelmap.interfaces import MapData, World, WorldSource
+from novelmap.registry import Registry
+from novelmap.results import RunStore
+from novelmap.starts import mission_start
+
+CLASSES = ("water", "grass", "tree")
+
+
+class ToyWorldParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    height: int = Field(64, ge=8, description="map height in px")
+    width: int = Field(64, ge=8, description="map width in px")
+    seed: int = Field(0, ge=0, description="terrain seed")
+
+
+class ToyWorld(WorldSource):
+    """Three vertical bands of classes with seeded noise in the image."""
+
+    def __init__(self, height: int = 64, width: int = 64, seed: int = 0) -> None:
+        self.height, self.width, self.seed = height, width, seed
+
+    def load(self) -> World:
+        rng = np.random.default_rng(self.seed)
+        labels = np.zeros((self.height, self.width), dtype=np.uint8)
+        labels[:, self.width // 3 :] = 1
+        labels[:, 2 * self.width // 3 :] = 2
+        base = np.array([[0.1, 0.3, 0.8], [0.4, 0.8, 0.3], [0.1, 0.4, 0.1]], dtype=np.float32)
+        image = base[labels] + rng.normal(0, 0.03, (self.height, self.width, 3)).astype(np.float32)
+        survey = MapData(np.clip(image, 0, 1), labels)
+        return World(survey=survey, class_names=CLASSES, name="toy")
+
+
+class AnyParams(BaseModel):
+    """Params of the toy segmenter, estimators and planners: one knob, for configs to vary."""
+
+    model_config = ConfigDict(extra="forbid")
+    gain: float = Field(1.0, gt=0, description="a parameter that changes nothing here")
+
+
+class _ToyPlugins:
+    @novelmap.hookimpl
+    def novelmap_register_worlds(self, register):
+        register("synthetic", ToyWorld, params=ToyWorldParams, description="toy world")
+
+    @novelmap.hookimpl
+    def novelmap_register_segmenters(self, register):
+        register("fcn", dict, params=AnyParams, description="not built in these tests")
+
+    @novelmap.hookimpl
+    def novelmap_register_novelty(self, register):
+        for name in ("knn", "flow", "softmax", "random"):
+            register(name, dict, params=AnyParams, description="not built in these tests")
+
+    @novelmap.hookimpl
+    def novelmap_register_planners(self, register):
+        for name in ("ipp", "small_lawnmower", "big_lawnmower", "oracle"):
+            register(name, dict, params=AnyParams, description="not built in these tests")
+
+
+def toy_registry() -> Registry:
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    pm.register(_ToyPlugins(), name="toy")
+    return Registry(pm, {"toy": "tests"})
+
+
+TINY_BASE = {
+    "world": {"name": "synthetic", "params": {"height": 64, "width": 64}},
+    "missions": {"count": 3, "energy": 6, "cell_size": 16},
+}
+
+
+# -- hand-made run directories -----------------------------------------------------------
+
+
+def write_run(
+    run_dir: Path,
+    config: dict[str, Any],
+    records: Sequence[dict[str, Any]],
+    collected: Sequence[Sequence[Sequence[int]]] | None = None,
+    cell_novelty: Sequence[np.ndarray] | None = None,
+    complete: bool = True,
+) -> Path:
+    """A run directory as ``run_pipeline`` leaves it, from hand-made records.
+
+    ``collected[k]`` are mission k+1's annotated cells; ``cell_novelty[k]``
+    its stored novelty map.
+    """
+    store = RunStore(run_dir)
+    store.begin(config, _digest(config), "test", fresh=False)
+    for k, record in enumerate(records):
+        cells = [list(c) for c in (collected[k] if collected else [])]
+        maps = None
+        if cell_novelty is not None:
+            maps = {"cell_novelty": np.asarray(cell_novelty[k], dtype=np.float32)}
+        store.write_mission(dict(record), cells, cells, maps)
+    if complete:
+        store.finish()
+    return Path(run_dir)
+
+
+def record(
+    mission: int,
+    miou: float,
+    labelled: int,
+    beta: float = 0.5,
+    pixels: dict | None = None,
+    planner: str = "ipp",
+) -> dict[str, Any]:
+    return {
+        "mission": mission,
+        "planner": planner,
+        "miou": miou,
+        "labelled_images": labelled,
+        "alpha": 0.0,
+        "beta": beta,
+        "pool_class_pixels": pixels or {"water": 1, "grass": 1, "tree": 2},
+        "seconds": {"fly": 0.1, "train": 1.0},
+    }
+
+
+def write_matrix(
+    directory: Path, runs: Sequence[tuple[str, dict[str, Any]]], description: str = ""
+) -> None:
+    """``matrix.json`` listing ``(name, assignment)`` runs."""
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "matrix.json").write_text(
+        json.dumps(
+            {
+                "description": description,
+                "runs": [
+                    {"name": n, "assignment": a, "config_hash": "x", "status": "?"} for n, a in runs
+                ],
+            }
+        )
+    )
+
+
+def _digest(config: dict[str, Any]) -> str:
+    data = {k: v for k, v in config.items() if k != "output"}
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:10]
+
+
+# -- a fake run function ------------------------------------------------------------------
+
+
+PLANNER_SKILL = {"ipp": 0.1, "oracle": 0.15, "small_lawnmower": 0.0, "big_lawnmower": -0.05}
+
+
+def fake_run(config: dict[str, Any], run_dir: str) -> None:
+    """Stands in for ``run_pipeline``: same files, metrics a pure function of the config.
+
+    It resumes after the missions already stored, like the real one, leaves a
+    line in ``calls.txt`` per call, prints a line and warns (for the log),
+    and raises the real ``UserError`` for a start cell outside the grid.
+    """
+    import warnings
+
+    store = RunStore(run_dir)
+    with open(Path(run_dir) / "calls.txt", "a") as fh:
+        fh.write("call\n")
+    if store.is_complete:
+        return
+    store.begin(config, _digest(config), "test", fresh=False)
+    world = config["world"]["params"]
+    m = config["missions"]
+    grid = (world["height"] // m["cell_size"], world["width"] // m["cell_size"])
+    planner, seed = config["planner"]["name"], config["seed"]
+    print(f"fake run of {planner} with seed {seed}")
+    warnings.warn("a warning the log should hold", UserWarning, stacklevel=1)
+    pool: list[tuple[int, int]] = [
+        tuple(c) for r in store.records() for c in store.read_path(r["mission"])["collected"]
+    ]
+    for mission in range(len(store.records()) + 1, m["count"] + 1):
+        start = mission_start(m["start"], m["fixed_start"], grid, mission)
+        rng = np.random.default_rng([seed, mission])
+        goal = (int(rng.integers(grid[0])), int(rng.integers(grid[1])))
+        out = straight_path(start, goal)
+        path = out + out[-2::-1]
+        new = [tuple(c) for c in dict.fromkeys(path) if tuple(c) not in set(pool)]
+        pool.extend(new)
+        # A patch field of 4 x 4 patches per cell; a cell's novelty is its block's mean.
+        patches = rng.random((grid[0] * 4, grid[1] * 4))
+        novelty = patches.reshape(grid[0], 4, grid[1], 4).mean(axis=(1, 3))
+        rec = {
+            "mission": mission,
+            "planner": planner,
+            "start": list(start),
+            "labelled_images": len(pool),
+            "miou": round(0.3 + PLANNER_SKILL.get(planner, 0) + 0.1 * mission + 0.01 * seed, 6),
+            "alpha": float(np.quantile(novelty, 0.25)),
+            "beta": float(np.quantile(novelty, 0.75)),
+            "pool_class_pixels": {
+                "water": len(pool) * 10,
+                "grass": len(pool) * 5,
+                "tree": 5 + mission,
+            },
+            "seconds": {"fly": 0.01 * mission},
+        }
+        maps = {
+            "prediction": (
+                np.arange(world["height"] * world["width"]).reshape(world["height"], -1) // 7 % 3
+            ).astype(np.uint8),
+            "cell_novelty": novelty.astype(np.float32),
+            "patch_novelty": patches.astype(np.float16),
+        }
+        store.write_mission(rec, [list(c) for c in path], [list(c) for c in new], maps)
+    store.finish()
+
+
+def calls(run_dir: Path) -> int:
+    path = Path(run_dir) / "calls.txt"
+    return len(path.read_text().splitlines()) if path.is_file() else 0
+
+
+def metrics_without_times(run_dir: Path) -> list[dict[str, Any]]:
+    """A run's records without wall-clock times: what two executors must agree on."""
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in RunStore(run_dir).records()]

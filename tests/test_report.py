@@ -1,0 +1,106 @@
+"""Reports: every figure and report.md, for a matrix directory and for one run."""
+
+import re
+
+import numpy as np
+import pytest
+from support_experiments import TINY_BASE, fake_run, toy_registry
+
+from novelmap.errors import UserError
+from novelmap.executors import LocalExecutor
+from novelmap.matrix import parse_matrix, resolve_runs, run_matrix
+from novelmap.report import label_image, method_colours, most_novel_visit, write_report
+from novelmap.summary import RunData
+from novelmap.world_render import class_colours
+
+REGISTRY = toy_registry()
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def matrix_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report") / "m"
+    matrix = parse_matrix(
+        {
+            "base": TINY_BASE,
+            "description": "a tiny matrix",
+            "axes": {"planner.name": ["ipp", "small_lawnmower", "oracle"], "seed": [0, 1]},
+        },
+        output=out,
+    )
+    runs = resolve_runs(matrix, REGISTRY)
+    assert run_matrix(matrix, runs, LocalExecutor(1), progress=False, run_fn=fake_run).ok
+    return out
+
+
+def _pictures(report_md):
+    text = report_md.read_text()
+    return text, [report_md.parent / p for p in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)]
+
+
+def test_matrix_report_draws_every_figure(matrix_dir):
+    report = write_report(matrix_dir, mission=3, registry=REGISTRY)
+    assert report == matrix_dir / "report" / "report.md"
+    text, pictures = _pictures(report)
+    assert [p.name for p in pictures] == [
+        "miou.png",
+        "maps_mission3.png",
+        "novel_cell_mission3.png",
+    ]
+    for picture in pictures:
+        assert picture.read_bytes()[:8] == PNG and picture.stat().st_size > 10_000
+    assert "a tiny matrix" in text and "3 method(s), 6 complete run(s)." in text
+    assert "| planner=oracle | 2 |" in text  # the summary's tables are on the page
+
+
+def test_report_elsewhere_and_for_a_late_mission(matrix_dir, tmp_path):
+    # Mission 9 does not exist: each run shows its last (3).
+    report = write_report(matrix_dir, mission=9, out=tmp_path / "r", registry=REGISTRY)
+    _, pictures = _pictures(report)
+    assert all(p.is_file() and p.parent == tmp_path / "r" for p in pictures)
+
+
+def test_run_report(matrix_dir, tmp_path):
+    run_dir = next(p for p in sorted(matrix_dir.iterdir()) if p.name.startswith("planner.name=ipp"))
+    report = write_report(run_dir, mission=2, out=tmp_path, registry=REGISTRY)
+    text, pictures = _pictures(report)
+    assert [p.name for p in pictures] == [
+        "miou.png",
+        "maps_mission2.png",
+        "novel_cell_mission2.png",
+    ]
+    assert "| mission | planner | labelled images | mIoU | alpha | beta |" in text
+    assert "| 1 | ipp |" in text
+
+
+def test_the_most_novel_visit_uses_the_model_the_mission_flew_with(matrix_dir):
+    run = RunData(
+        "r",
+        next(p for p in sorted(matrix_dir.iterdir()) if p.name.startswith("planner.name=oracle")),
+    )
+    assert most_novel_visit(run, 1) is None  # mission 1 flies without a model
+    cell, field = most_novel_visit(run, 2)
+    from novelmap.results import RunStore
+
+    store = RunStore(run.run_dir)
+    novelty = store.read_maps(1)["cell_novelty"]
+    visited = {tuple(c) for c in store.read_path(2)["path"]}
+    assert novelty[cell] == max(novelty[c] for c in visited)
+    assert np.array_equal(field, store.read_maps(1)["patch_novelty"].astype(np.float32))
+
+
+def test_class_colours_are_the_worlds_and_ignore_is_its_own():
+    names = ("water", "grass", "tree")
+    picture = label_image(np.array([[0, 1], [2, 255]]), names, 255)
+    colours = class_colours(names)
+    assert np.allclose(picture[0, 0], np.array(colours["water"]) / 255)
+    assert np.allclose(picture[1, 0], np.array(colours["tree"]) / 255)
+    assert not any(np.allclose(picture[1, 1], np.array(c) / 255) for c in colours.values())
+    assert len(set(method_colours(7))) == 7
+
+
+def test_report_errors(tmp_path, matrix_dir):
+    with pytest.raises(UserError, match="neither a matrix directory"):
+        write_report(tmp_path, registry=REGISTRY)
+    with pytest.raises(UserError, match="--mission: expected a mission number >= 1, got 0"):
+        write_report(matrix_dir, mission=0, registry=REGISTRY)
