@@ -83,7 +83,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         "matrix",
         help="run an ablation matrix (every combination of its axes)",
         description="Expand a matrix YAML into runs, validate them all, then run those not complete. "
-        "Exit code 1 if any run failed (the others still ran).",
+        "Exit code 3 if any run failed (the others still ran).",
     )
     p.add_argument("config", help="matrix YAML")
     p.add_argument(
