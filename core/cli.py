@@ -8,14 +8,14 @@ finished but some of its runs failed (listed at the end), 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import novelmap
 from novelmap.errors import UserError
 
-Command = Callable[[argparse.Namespace], int]
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -161,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # Before torch loads: OpenMP threads that spin while waiting starve each other
+    # on a busy machine (one FCN forward took 60x longer, see BENCHMARKS.md).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

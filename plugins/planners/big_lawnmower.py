@@ -20,10 +20,10 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap.errors import UserError
-from novelmap.grid import manhattan, straight_path
+from novelmap.grid import manhattan
 from novelmap.interfaces import Cell, MissionSpec, Observation
 from novelmap_planners.base import GridPlanner
-from novelmap_planners.energy import can_afford
+from novelmap_planners.energy import can_afford, step_towards
 from novelmap_planners.sweeps import CORNERS, Axis, Rectangle, boustrophedon
 
 
@@ -124,5 +124,5 @@ class BigLawnmowerPlanner(GridPlanner):
                 return None
         # Sweep cells follow each other, so on the sweep this is the next one;
         # off the sweep it is the next cell of the approach.
-        move = straight_path(here, self.sweep_[self.next_index_])[1]
+        move = step_towards(here, self.sweep_[self.next_index_])
         return move if can_afford(move, self.home_, observation.energy_left) else None

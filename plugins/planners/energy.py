@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from novelmap.grid import Grid, manhattan, nearest_unvisited, straight_path
+from novelmap.grid import Grid, manhattan, nearest_unvisited
 from novelmap.interfaces import Cell
 
 
@@ -39,10 +39,22 @@ def affordable_neighbours(
     return [n for n in grid.neighbours(here) if can_afford(n, home, energy_left)]
 
 
+def step_towards(here: tuple[int, int], goal: tuple[int, int]) -> Cell | None:
+    """The next cell of ``straight_path(here, goal)`` (rows first), or ``None`` at the goal.
+
+    One comparison per axis: building the whole path to take its first step
+    would cost the distance, which on a large grid is the grid's side.
+    """
+    if here[0] != goal[0]:
+        return Cell(here[0] + (1 if goal[0] > here[0] else -1), here[1])
+    if here[1] != goal[1]:
+        return Cell(here[0], here[1] + (1 if goal[1] > here[1] else -1))
+    return None
+
+
 def step_home(here: tuple[int, int], home: tuple[int, int]) -> Cell | None:
     """The next cell on the straight shortest path home, or ``None`` when already there."""
-    path = straight_path(here, home)
-    return path[1] if len(path) > 1 else None
+    return step_towards(here, home)
 
 
 def reachable_mask(
@@ -70,9 +82,21 @@ def route_to_nearest_unvisited(
     ``d(here, t) + d(t, home) <= e`` and ``d(t, home) >= d(here, t) - d(here, home)``
     follows ``d(here, t) <= (e + d(here, home)) // 2``. ``None`` when there is
     no such cell.
+
+    The same bound keeps the cost independent of the grid's size: the search
+    runs on the window of cells within ``max_dist`` rows and columns of
+    ``here`` (nothing outside it is reachable), so only that window's masks
+    are built.
     """
     if energy_left < 1:
         return None
-    blocked = visited | ~reachable_mask(grid.shape, here, home, energy_left)
     max_dist = (energy_left + manhattan(here, home)) // 2
-    return nearest_unvisited(grid, here, blocked, max_dist=max_dist)
+    r0, c0 = max(here[0] - max_dist, 0), max(here[1] - max_dist, 0)
+    r1, c1 = min(here[0] + max_dist + 1, grid.rows), min(here[1] + max_dist + 1, grid.cols)
+    window = Grid(r1 - r0, c1 - c0)
+    local_here, local_home = (here[0] - r0, here[1] - c0), (home[0] - r0, home[1] - c0)
+    blocked = visited[r0:r1, c0:c1] | ~reachable_mask(
+        window.shape, local_here, local_home, energy_left
+    )
+    route = nearest_unvisited(window, local_here, blocked, max_dist=max_dist)
+    return None if route is None else [Cell(r + r0, c + c0) for r, c in route]

@@ -51,6 +51,13 @@ field and on the way home.
 The border penalty is a simulation aid (as in the paper): it ramps linearly
 from ``border_penalty`` on the outermost ring of cells to 0 at
 ``border_width`` cells in, keeping the drone off the edges of the site.
+
+Cost per step. The choice reads ``phi_hat`` at the 4 neighbours only, and
+``phi_hat`` there depends on ``phi`` within 2 cells of the drone at most (the
+3 x 3 smoothing of a neighbour reaches one cell further). So each step builds
+``phi`` and ``phi_hat`` on the 5 x 5 window around the drone (cut at the
+grid's edges, which is exactly where the whole-grid filter stops too), not on
+the whole grid: a step costs the same on a 10 x 10 and a 1000 x 1000 grid.
 """
 
 from __future__ import annotations
@@ -68,6 +75,8 @@ from novelmap_planners.energy import affordable_neighbours, route_to_nearest_unv
 
 Regime = Literal["low", "medium", "high"]
 _TIE = 1e-9  # potentials are O(1) in threshold units; closer than this is a tie
+#: Cells around the drone that ``phi_hat`` at its neighbours can depend on.
+_REACH = 2
 
 
 # -- the pieces of Algorithm 1, each a pure function on arrays -----------------
@@ -210,8 +219,10 @@ class IPPPlanner(GridPlanner):
     """Potential-field planner drawn towards novel cells; see the module docstring.
 
     Fitted per mission: ``novelty_`` (every cell's D in threshold units),
-    ``border_``, ``phi_`` and ``phi_hat_`` (of the last step), ``previous_``
-    (the last cell and its novelty).
+    ``border_``, ``previous_`` (the last cell and its novelty), and of the
+    last step ``window_`` (its ``(row0, col0)`` corner on the grid) with
+    ``phi_`` and ``phi_hat_`` on that window (the 5 x 5 cells around the
+    drone, cut at the grid's edges; see "Cost per step").
     """
 
     name = "ipp"
@@ -272,10 +283,17 @@ class IPPPlanner(GridPlanner):
         if self.previous_ is not None:
             prev_cell, prev_novelty = self.previous_
             heading = (here.row - prev_cell.row, here.col - prev_cell.col)
-        self.phi_ = potential(self.novelty_, self.visited_, self.border_, self.visited_penalty)
+        # Only the window around the drone matters (module docstring, "Cost per step").
+        r0, c0 = max(here.row - _REACH, 0), max(here.col - _REACH, 0)
+        window = np.s_[r0 : here.row + _REACH + 1, c0 : here.col + _REACH + 1]
+        local = Cell(here.row - r0, here.col - c0)
+        self.window_ = (r0, c0)
+        self.phi_ = potential(
+            self.novelty_[window], self.visited_[window], self.border_[window], self.visited_penalty
+        )
         self.phi_hat_ = temporary_potential(
             self.phi_,
-            here,
+            local,
             z,
             observation.gradient or (0.0, 0.0),
             alpha=0.0,
@@ -291,6 +309,7 @@ class IPPPlanner(GridPlanner):
         moves = affordable_neighbours(self.grid_, here, self.home_, energy)
         fresh = [n for n in moves if not self.visited_[n]]
         if fresh:
-            return lowest(self.phi_hat_, fresh, self.rng_)
+            choice = lowest(self.phi_hat_, [Cell(n.row - r0, n.col - c0) for n in fresh], self.rng_)
+            return Cell(choice.row + r0, choice.col + c0)
         route = route_to_nearest_unvisited(self.grid_, here, self.home_, energy, self.visited_)
         return route[1] if route else None

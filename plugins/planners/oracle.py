@@ -126,17 +126,32 @@ class OraclePlanner(GridPlanner):
         return self.route_.popleft() if self.route_ else None
 
     def _next_leg(self, here: Cell, energy: int) -> list[Cell]:
-        """The cells after ``here`` of the richest path to the best target; empty if none."""
-        targets = reachable_mask(self.grid_.shape, here, self.home_, energy) & ~self.visited_
+        """The cells after ``here`` of the richest path to the best target; empty if none.
+
+        Works on the window of cells within ``(energy + d(here, home)) // 2``
+        rows and columns of ``here``: no reachable cell lies outside it (see
+        ``energy.route_to_nearest_unvisited``), and neither does any shortest
+        path to one, so a leg costs what the energy allows, not the grid's
+        size. Ties are broken over the window's cells in row-major order, the
+        same order as over the whole grid, so the choice is the same.
+        """
+        reach = (energy + abs(here.row - self.home_.row) + abs(here.col - self.home_.col)) // 2
+        r0, c0 = max(here.row - reach, 0), max(here.col - reach, 0)
+        window = np.s_[r0 : here.row + reach + 1, c0 : here.col + reach + 1]
+        visited, values = self.visited_[window], self.values_[window]
+        local = Cell(here.row - r0, here.col - c0)
+        home = (self.home_.row - r0, self.home_.col - c0)
+        targets = reachable_mask(visited.shape, local, home, energy) & ~visited
         if not targets.any():
             return []
-        rows, cols = np.indices(self.grid_.shape)
-        dist = np.abs(rows - here.row) + np.abs(cols - here.col)
+        rows, cols = np.indices(visited.shape)
+        dist = np.abs(rows - local.row) + np.abs(cols - local.col)
         max_dist = int(dist[targets].max())
-        remaining = np.where(self.visited_, 0.0, self.values_)
-        best, from_row = richest_paths(remaining, here, max_dist)
+        remaining = np.where(visited, 0.0, values)
+        best, from_row = richest_paths(remaining, local, max_dist)
         score = np.where(targets, best / np.maximum(dist, 1), -np.inf)
         top = score.max()
         tied = np.flatnonzero(score >= top - _TIE)
         goal = np.unravel_index(tied[int(self.rng_.integers(len(tied)))], score.shape)
-        return trace_path(from_row, here, (int(goal[0]), int(goal[1])))[1:]
+        leg = trace_path(from_row, local, (int(goal[0]), int(goal[1])))[1:]
+        return [Cell(r + r0, c + c0) for r, c in leg]

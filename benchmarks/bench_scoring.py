@@ -1,0 +1,92 @@
+"""``scoring``: what each novelty estimator adds to the segmenter's forward pass on one cell.
+
+The baseline is the forward pass the drone pays for anyway: the segmenter's
+``embed`` of one 128 px cell (to conv5_1) for embedding-based estimators,
+``predict_proba`` (the whole network) for softmax. The flow's own share is
+``novelty`` on the cell's 64 vectors (whitening + one flow pass); the target
+is under 10 % of the forward pass. ``score`` times the whole call
+(forward pass included). The random control needs no forward pass at all.
+
+The segmenter is trained for a few steps only: the forward cost does not
+depend on the weights. The estimators are fitted on 200 cells, i.e. 12,800
+conv5_1 vectors; the flow's fit time on them is reported too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from common import ratio, timed, timed_once
+from textured import N_CLASSES, random_pool, textured_map
+
+from novelmap.grid import Grid
+from novelmap.interfaces import LabelledPool
+from novelmap_novelty_flow.estimator import FlowNovelty
+from novelmap_novelty_knn.estimator import KNNNovelty
+from novelmap_novelty_random.estimator import RandomNovelty
+from novelmap_novelty_softmax.estimator import SoftmaxNovelty
+from novelmap_segmenter_fcn.segmenter import FCNSegmenter
+
+
+def cases(options) -> list[dict]:
+    if options.quick:
+        return [{"cells": 4, "pool": 8, "flow_max_steps": 5}]
+    return [{"cells": 24, "pool": 200, "flow_max_steps": 1000}]
+
+
+def run(case: dict, options) -> dict:
+    rng = np.random.default_rng(0)
+    grid = Grid(case["cells"], case["cells"], 128)
+    data = textured_map(case["cells"] * 128, rng)
+    cells, images, labels = random_pool(grid, data, case["pool"], rng)
+    seg = FCNSegmenter(max_steps=3, epochs=1).fit(
+        images, labels, n_classes=N_CLASSES, ignore_index=255, seed=0
+    )
+    pool = LabelledPool(tuple(cells), images, labels)
+    cell = cells[0]
+    image = grid.cell_image(data, cell)[None]
+    vectors = seg.embed(image).reshape(-1, seg.embed(image).shape[-1])
+    r = options.repeats * 4  # one cell is milliseconds: more repeats, steadier medians
+
+    out: dict = {"vectors_per_cell": len(vectors), "dim": int(vectors.shape[1])}
+    out["forward_embed"] = timed(lambda: seg.embed(image), r)
+    out["forward_proba"] = timed(lambda: seg.predict_proba(image), r)
+
+    flow = FlowNovelty(max_steps=case["flow_max_steps"])
+    _, out["flow_fit_s"] = timed_once(lambda: flow.fit(pool, seg, grid=grid, seed=0))
+    out["flow_fit_vectors"] = int(flow.pool_size_)
+    out["flow_fit_steps"] = int(flow.training_log_.steps)
+    out["flow_fit_epochs"] = int(flow.training_log_.epochs)
+    out["flow_vectors"] = timed(lambda: flow.novelty(vectors), r)
+    out["flow_score"] = timed(lambda: flow.score(image, [cell]), r)
+
+    softmax = SoftmaxNovelty().fit(pool, seg, grid=grid, seed=0)
+    out["softmax_score"] = timed(lambda: softmax.score(image, [cell]), r)
+    random = RandomNovelty().fit(pool, seg, grid=grid, seed=0)
+    out["random_score"] = timed(lambda: random.score(image, [cell]), r)
+    knn = KNNNovelty().fit(pool, seg, grid=grid, seed=0)
+    out["knn_pool_vectors"] = int(knn.pool_size_)
+    out["knn_vectors"] = timed(lambda: knn.novelty(vectors), r)
+    out["knn_score"] = timed(lambda: knn.score(image, [cell]), r)
+
+    embed_s, proba_s = out["forward_embed"]["median_s"], out["forward_proba"]["median_s"]
+    out["flow_added_vs_forward"] = ratio(out["flow_vectors"]["median_s"], embed_s)
+    out["flow_score_vs_forward"] = ratio(out["flow_score"]["median_s"], embed_s)
+    out["knn_added_vs_forward"] = ratio(out["knn_vectors"]["median_s"], embed_s)
+    out["softmax_score_vs_forward"] = ratio(out["softmax_score"]["median_s"], proba_s)
+    out["random_score_vs_forward"] = ratio(out["random_score"]["median_s"], embed_s)
+    return out
+
+
+def summary(row: dict) -> str:
+    if "error" in row:
+        return f"{row['case']}: ERROR {row['error']}"
+    ms = lambda key: f"{1e3 * row[key]['median_s']:.2f} ms"  # noqa: E731
+    return (
+        f"forward embed {ms('forward_embed')}, proba {ms('forward_proba')}; "
+        f"flow adds {ms('flow_vectors')} ({100 * row['flow_added_vs_forward']:.1f} %), "
+        f"knn adds {ms('knn_vectors')} ({100 * row['knn_added_vs_forward']:.1f} %), "
+        f"softmax score x{row['softmax_score_vs_forward']:.2f}, "
+        f"random score x{row['random_score_vs_forward']:.3f}; "
+        f"flow fit {row['flow_fit_vectors']} vectors {row['flow_fit_s']:.1f} s; "
+        f"peak {row['peak_rss_mb']:.0f} MiB"
+    )
