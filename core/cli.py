@@ -17,7 +17,6 @@ import novelmap
 from novelmap.errors import UserError
 
 
-
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="pipeline YAML")
     p.add_argument(
