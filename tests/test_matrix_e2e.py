@@ -65,7 +65,7 @@ def _runs(out):
 
 def test_the_matrix_runs_and_records_the_failure(matrix):
     _, out, code = matrix
-    assert code == 1  # one run failed; the others ran
+    assert code == 3  # one run failed; the others ran
     runs = _runs(out)
     failed = [n for n, r in runs.items() if r["status"] == "failed"]
     assert failed == [n for n in runs if "missions.start" in n]
