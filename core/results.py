@@ -32,6 +32,8 @@ import yaml
 from novelmap.errors import UserError
 
 COMPLETE = "COMPLETE"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> None:
@@ -43,6 +45,8 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        # mkstemp creates the file private (0600); give it the usual mode.
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -57,3 +57,13 @@ def test_a_directory_of_another_config_is_refused(tmp_path):
         RunStore(tmp_path).begin({}, "bbb", "0.1", fresh=False)
     RunStore(tmp_path).begin({}, "bbb", "0.1", fresh=True)
     assert RunStore(tmp_path).stored_hash() == "bbb"
+
+
+def test_atomic_files_get_the_usual_permissions(tmp_path):
+    import os
+    import stat
+
+    atomic_write(tmp_path / "a.txt", lambda fh: fh.write("x"))
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~umask
