@@ -83,6 +83,10 @@ class MissionLoop:
         self.bootstrap.load_state_dict(state["bootstrap"])
         self._refit_novelty(last["mission"])
         self.thresholds = (last["alpha"], last["beta"])
+        # The oracle plans on every cell's novelty under the restored model.
+        _, self.cell_novelty = score_map(
+            self.estimator, self.grid, self.world.survey, self.config.evaluation.batch_size
+        )
 
     # -- one mission ------------------------------------------------------------
     def run_mission(self, mission: int) -> dict[str, Any]:

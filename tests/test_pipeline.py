@@ -128,3 +128,19 @@ def test_the_return_leg_can_stay_unannotated(tmp_path):
     less = run_pipeline(config, out=tmp_path / "less").records[0]
     more = run_pipeline(full, out=tmp_path / "more").records[0]
     assert less["new_images"] < more["new_images"]
+
+
+def test_a_resumed_oracle_run_plans_on_the_restored_novelty(tmp_path):
+    config = {**TINY, "planner": {"name": "oracle"}}
+    uninterrupted = run_pipeline(config, out=tmp_path / "whole")
+    registry = get_registry()
+    killer = _Killer()
+    registry.pm.register(killer)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_pipeline(config, out=tmp_path / "run")
+    finally:
+        registry.pm.unregister(killer)
+    resumed = run_pipeline(config, out=tmp_path / "run")
+    assert resumed.records[1]["planner"] == "oracle"
+    assert _without_times(resumed.records) == _without_times(uninterrupted.records)
