@@ -171,16 +171,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in exc.lines:
             print(f"novelmap: error: {line}", file=sys.stderr)
         return UserError.exit_code
+    except OSError as exc:
+        if exc.filename is None:
+            return _internal_error()
+        # A path the user gave that cannot be written or read: one line, like any CLI.
+        print(f"novelmap: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return UserError.exit_code
     except KeyboardInterrupt:
         print("novelmap: interrupted; run the same command again to resume", file=sys.stderr)
         return 130
     except Exception:
-        traceback.print_exc()
-        print(
-            "novelmap: internal error (a bug); please report it with the traceback above",
-            file=sys.stderr,
-        )
-        return 1
+        return _internal_error()
+
+
+def _internal_error() -> int:
+    traceback.print_exc()
+    print(
+        "novelmap: internal error (a bug); please report it with the traceback above",
+        file=sys.stderr,
+    )
+    return 1
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -120,8 +121,6 @@ class RunStore:
         (self.root / COMPLETE).unlink(missing_ok=True)
         for name in ("metrics.jsonl", "run.json"):
             (self.root / name).unlink(missing_ok=True)
-        import shutil
-
         for sub in ("missions", "state", "maps"):
             shutil.rmtree(self.root / sub, ignore_errors=True)
 

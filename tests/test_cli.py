@@ -106,6 +106,16 @@ def test_world_renders_a_png(tmp_path):
     assert "256 x 256 px" in out.stdout
 
 
+def test_an_unwritable_output_path_is_one_line(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("world:\n  name: synthetic\n  params: {height: 256, width: 256}\n")
+    out = _cli("world", str(path), "--png", str(tmp_path / "missing" / "w.png"))
+    assert out.returncode == 2
+    assert out.stderr.splitlines() == [
+        f"novelmap: error: {tmp_path / 'missing' / 'w.png'}: No such file or directory"
+    ]
+
+
 @pytest.mark.slow
 def test_novelty_eval_reports_each_estimator(tmp_path):
     path = tmp_path / "p.yaml"
