@@ -1,15 +1,17 @@
 """``scoring``: what each novelty estimator adds to the segmenter's forward pass on one cell.
 
-The baseline is the forward pass the drone pays for anyway: the segmenter's
-``embed`` of one 128 px cell (to conv5_1) for embedding-based estimators,
-``predict_proba`` (the whole network) for softmax. The flow's own share is
+The baselines are the forward passes the drone pays for: the segmenter's
+``embed`` of one 128 px cell to the estimators' layer (the default layer,
+pooled to the 8 x 8 patch grid as the estimators do), and ``predict_proba``
+(the whole network, what segmenting the image costs). The flow's own share is
 ``novelty`` on the cell's 64 vectors (whitening + one flow pass); the target
-is under 10 % of the forward pass. ``score`` times the whole call
-(forward pass included). The random control needs no forward pass at all.
+is under 10 % of the per-image time, i.e. of the whole forward pass.
+``score`` times the whole call (its own forward pass included). The random
+control needs no forward pass at all.
 
 The segmenter is trained for a few steps only: the forward cost does not
 depend on the weights. The estimators are fitted on 200 cells, i.e. 12,800
-conv5_1 vectors; the flow's fit time on them is reported too.
+patch vectors; the flow's fit time on them is reported too.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from common import ratio, timed, timed_once
 from textured import N_CLASSES, random_pool, textured_map
 
+from novelmap.embedding import embed_patches
 from novelmap.grid import Grid
 from novelmap.interfaces import LabelledPool
 from novelmap_novelty_flow.estimator import FlowNovelty
@@ -25,6 +28,9 @@ from novelmap_novelty_knn.estimator import KNNNovelty
 from novelmap_novelty_random.estimator import RandomNovelty
 from novelmap_novelty_softmax.estimator import SoftmaxNovelty
 from novelmap_segmenter_fcn.segmenter import FCNSegmenter
+
+#: The estimators' default patch grid (an 8 x 8 grid of 16 px patches per 128 px cell).
+PATCH_GRID = 8
 
 
 def cases(options) -> list[dict]:
@@ -44,11 +50,13 @@ def run(case: dict, options) -> dict:
     pool = LabelledPool(tuple(cells), images, labels)
     cell = cells[0]
     image = grid.cell_image(data, cell)[None]
-    vectors = seg.embed(image).reshape(-1, seg.embed(image).shape[-1])
+    layer = seg.default_layer
+    embed = lambda: embed_patches(seg, image, layer, 1, "scoring benchmark", PATCH_GRID)  # noqa: E731
+    vectors = embed().reshape(-1, embed().shape[-1])
     r = options.repeats * 4  # one cell is milliseconds: more repeats, steadier medians
 
-    out: dict = {"vectors_per_cell": len(vectors), "dim": int(vectors.shape[1])}
-    out["forward_embed"] = timed(lambda: seg.embed(image), r)
+    out: dict = {"layer": layer, "vectors_per_cell": len(vectors), "dim": int(vectors.shape[1])}
+    out["forward_embed"] = timed(embed, r)
     out["forward_proba"] = timed(lambda: seg.predict_proba(image), r)
 
     flow = FlowNovelty(max_steps=case["flow_max_steps"])
@@ -70,6 +78,8 @@ def run(case: dict, options) -> dict:
 
     embed_s, proba_s = out["forward_embed"]["median_s"], out["forward_proba"]["median_s"]
     out["flow_added_vs_forward"] = ratio(out["flow_vectors"]["median_s"], embed_s)
+    out["flow_added_vs_full_forward"] = ratio(out["flow_vectors"]["median_s"], proba_s)
+    out["knn_added_vs_full_forward"] = ratio(out["knn_vectors"]["median_s"], proba_s)
     out["flow_score_vs_forward"] = ratio(out["flow_score"]["median_s"], embed_s)
     out["knn_added_vs_forward"] = ratio(out["knn_vectors"]["median_s"], embed_s)
     out["softmax_score_vs_forward"] = ratio(out["softmax_score"]["median_s"], proba_s)
@@ -82,9 +92,11 @@ def summary(row: dict) -> str:
         return f"{row['case']}: ERROR {row['error']}"
     ms = lambda key: f"{1e3 * row[key]['median_s']:.2f} ms"  # noqa: E731
     return (
-        f"forward embed {ms('forward_embed')}, proba {ms('forward_proba')}; "
-        f"flow adds {ms('flow_vectors')} ({100 * row['flow_added_vs_forward']:.1f} %), "
-        f"knn adds {ms('knn_vectors')} ({100 * row['knn_added_vs_forward']:.1f} %), "
+        f"forward embed ({row['layer']}) {ms('forward_embed')}, proba {ms('forward_proba')}; "
+        f"flow adds {ms('flow_vectors')} ({100 * row['flow_added_vs_forward']:.1f} % of embed, "
+        f"{100 * row['flow_added_vs_full_forward']:.1f} % of proba), "
+        f"knn adds {ms('knn_vectors')} ({100 * row['knn_added_vs_forward']:.1f} % of embed, "
+        f"{100 * row['knn_added_vs_full_forward']:.1f} % of proba), "
         f"softmax score x{row['softmax_score_vs_forward']:.2f}, "
         f"random score x{row['random_score_vs_forward']:.3f}; "
         f"flow fit {row['flow_fit_vectors']} vectors {row['flow_fit_s']:.1f} s; "

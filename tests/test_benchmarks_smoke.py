@@ -93,10 +93,16 @@ def test_scoring_case_reports_every_estimator_against_the_forward_pass():
     torch.set_num_threads(1)
     options = quick_options()
     row = bench_scoring.run(bench_scoring.cases(options)[0], options)
-    assert (row["vectors_per_cell"], row["dim"]) == (64, 64)  # 8 x 8 conv5_1 patches
+    # 8 x 8 patches of the default layer (conv1_2, 8 channels at width 0.125).
+    assert (row["layer"], row["vectors_per_cell"], row["dim"]) == ("conv1_2", 64, 8)
     assert row["flow_fit_vectors"] == 8 * 64 and 1 <= row["flow_fit_steps"] <= 5
     assert row["knn_pool_vectors"] == 8 * 64
-    for key in ("flow_added_vs_forward", "knn_added_vs_forward", "softmax_score_vs_forward"):
+    for key in (
+        "flow_added_vs_forward",
+        "flow_added_vs_full_forward",
+        "knn_added_vs_forward",
+        "softmax_score_vs_forward",
+    ):
         assert row[key] > 0
     assert "flow adds" in bench_scoring.summary({**row, "peak_rss_mb": 1.0})
 

@@ -63,7 +63,9 @@ def test_pool_smaller_than_k_averages_over_the_whole_pool():
 @pytest.mark.parametrize("backend", ["torch", "faiss_flat", "faiss_ivf", "faiss_hnsw"])
 def test_every_backend_scores_the_hand_case(backend):
     pool, grid = embedding_pool([unit(a) for a in range(0, 360, 15)])
-    est = KNNNovelty(k=3, backend=backend).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    est = KNNNovelty(k=3, backend=backend, patch_grid=None).fit(
+        pool, IdentityEmbedder(), grid=grid, seed=0
+    )
     heat = est.score(np.array([[[unit(5)]]], dtype=np.float32), [Cell(0, 0)])
     # Neighbours at 0, 15 and 345 degrees: 5, 10 and 20 degrees away.
     expected = 1 - np.cos(np.deg2rad([5, 10, 20])).mean()
@@ -84,7 +86,7 @@ def test_pool_cap_is_a_seeded_uniform_subsample():
     rng = np.random.default_rng(0)
     vectors = rng.standard_normal((1, 10, 10, 4)).astype(np.float32)  # 100 pool vectors
     pool = pool_of(vectors, np.zeros((1, 10, 10), dtype=np.int64))
-    fit = lambda seed: KNNNovelty(k=5, max_pool=30).fit(  # noqa: E731
+    fit = lambda seed: KNNNovelty(k=5, max_pool=30, patch_grid=None).fit(  # noqa: E731
         pool, IdentityEmbedder(), grid=grid_for(pool), seed=seed
     )
     a, b, c = fit(1), fit(1), fit(2)
@@ -94,7 +96,7 @@ def test_pool_cap_is_a_seeded_uniform_subsample():
     # Scores equal those of an uncapped estimator fitted on exactly that subsample.
     kept = vectors.reshape(-1, 4)[a.pool_indices_][None, None]
     sub = pool_of(kept, np.zeros(kept.shape[:3], dtype=np.int64))
-    ref = KNNNovelty(k=5).fit(sub, IdentityEmbedder(), grid=grid_for(sub), seed=0)
+    ref = KNNNovelty(k=5, patch_grid=None).fit(sub, IdentityEmbedder(), grid=grid_for(sub), seed=0)
     query = rng.standard_normal((2, 3, 3, 4)).astype(np.float32)
     cells = [Cell(0, 0), Cell(0, 1)]
     np.testing.assert_allclose(a.score(query, cells), ref.score(query, cells), atol=1e-6)
@@ -102,7 +104,7 @@ def test_pool_cap_is_a_seeded_uniform_subsample():
 
 def test_cap_above_pool_size_keeps_everything():
     pool, grid = embedding_pool([unit(0), unit(90)])
-    est = KNNNovelty(max_pool=10).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    est = KNNNovelty(max_pool=10, patch_grid=None).fit(pool, IdentityEmbedder(), grid=grid, seed=0)
     assert est.pool_indices_ is None and est.pool_size_ == 2
 
 
@@ -129,6 +131,24 @@ def test_heatmap_shape_follows_the_embedding_grid():
     heat = est.score(query, [Cell(0, i) for i in range(3)])
     assert heat.shape == (3, 8, 8) and heat.dtype == np.float32
     assert (heat >= 0).all() and (heat <= 2).all()
+
+
+def test_patch_grid_scores_block_means_of_a_fine_embedding():
+    rng = np.random.default_rng(3)
+    fine = rng.random((2, 4, 4, 3)).astype(np.float32)  # 2 pool images, 4 x 4 patches
+    blocks = fine.reshape(2, 2, 2, 2, 2, 3).mean(axis=(2, 4))  # their 2 x 2 block means
+    pooled = KNNNovelty(k=3, patch_grid=2)
+    pooled.fit(pool_of(fine, np.zeros((2, 4, 4), np.int64)), IdentityEmbedder(), grid=None, seed=0)
+    by_hand = KNNNovelty(k=3, patch_grid=None)
+    by_hand.fit(
+        pool_of(blocks, np.zeros((2, 2, 2), np.int64)), IdentityEmbedder(), grid=None, seed=0
+    )
+    assert pooled.pool_size_ == by_hand.pool_size_ == 8
+    query = rng.random((1, 4, 4, 3)).astype(np.float32)
+    q_blocks = query.reshape(1, 2, 2, 2, 2, 3).mean(axis=(2, 4))
+    heat = pooled.score(query, [Cell(0, 0)])
+    assert heat.shape == (1, 2, 2)
+    np.testing.assert_allclose(heat, by_hand.score(q_blocks, [Cell(0, 0)]), atol=1e-6)
 
 
 def test_errors_name_what_was_expected():
@@ -164,7 +184,7 @@ def test_params_validate_and_build_the_estimator():
 def test_neighbours_an_approximate_search_misses_are_left_out_of_the_mean():
     angles = np.r_[np.linspace(-5, 5, 40), np.linspace(85, 95, 40)]
     pool, grid = embedding_pool([unit(a) for a in angles])
-    est = KNNNovelty(k=60, backend="faiss_ivf", nlist=2, nprobe=1)
+    est = KNNNovelty(k=60, backend="faiss_ivf", nlist=2, nprobe=1, patch_grid=None)
     est.fit(pool, IdentityEmbedder(), grid=grid, seed=0)
     heat = est.score(np.array([[[unit(0)]]], dtype=np.float32), [Cell(0, 0)])
     # Only the 40 vectors of the probed list are found: the mean is over those.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.metadata
 
+import numpy as np
 import pluggy
 import pytest
 from pydantic import ValidationError
@@ -56,3 +57,18 @@ def test_entry_points_point_at_these_modules():
     declared = {ep.name: ep.value for ep in importlib.metadata.entry_points(group="novelmap")}
     for name, module in PLUGINS.items():
         assert declared[f"novelty_{name}"] == module
+
+
+# -- the patch grid shared by the embedding estimators ------------------------
+def test_pool_patch_grid_takes_block_means_and_leaves_coarse_maps_alone():
+    from novelmap.embedding import pool_patch_grid
+
+    values = np.arange(2 * 4 * 6 * 1, dtype=np.float32).reshape(2, 4, 6, 1)
+    pooled = pool_patch_grid(values, 2)
+    assert pooled.shape == (2, 2, 2, 1)
+    # Cell 0, top-left block: rows 0-1, columns 0-2 of a row-major 4 x 6 ramp.
+    assert pooled[0, 0, 0, 0] == np.mean([0, 1, 2, 6, 7, 8])
+    coarse = values[:, :2, :2]
+    assert pool_patch_grid(coarse, 8) is coarse  # no side above the grid: untouched
+    assert pool_patch_grid(values, None) is values
+    assert pool_patch_grid(values, 3).shape == (2, 3, 3, 1)  # only the 6-wide side shrinks

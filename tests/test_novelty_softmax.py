@@ -101,8 +101,6 @@ def test_batches_give_the_same_result_as_one_call():
 def test_errors_name_what_was_expected():
     with pytest.raises(RuntimeError, match="before fit"):
         SoftmaxNovelty().score(PROBA, [Cell(0, 0)])
-    with pytest.raises(UserError, match=r"2 x 2 px are smaller than the 8 x 8 patch grid"):
-        fitted().score(PROBA, [Cell(0, 0)])
     with pytest.raises(UserError, match="1 images but 2 cells"):
         fitted(patch_grid=None).score(PROBA, [Cell(0, 0), Cell(0, 1)])
     with pytest.raises(UserError, match="measure must be"):

@@ -50,7 +50,7 @@ def test_two_missions_leave_a_complete_run_directory(tiny_run):
     maps = np.load(root / "missions" / "002" / "maps.npz")
     assert maps["prediction"].shape == (256, 256)
     assert maps["cell_novelty"].shape == (4, 4)
-    assert maps["patch_novelty"].shape == (4 * 4, 4 * 4)  # 64 px cells -> 4 x 4 conv5_1 patches
+    assert maps["patch_novelty"].shape == (4 * 8, 4 * 8)  # 4 x 4 cells of 8 x 8 patches
     saved = json.loads((root / "run.json").read_text())
     assert saved["status"] == "complete"
 

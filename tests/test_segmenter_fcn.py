@@ -63,16 +63,17 @@ def test_output_shapes(size, bands):
     proba = seg.predict_proba(images)
     assert proba.shape == (2, h, w, 3) and proba.dtype == np.float32
     np.testing.assert_allclose(proba.sum(axis=-1), 1.0, atol=1e-5)
-    emb = seg.embed(images)
+    emb = seg.embed(images, "conv5_1")
     assert emb.shape == (2, math.ceil(h / 16), math.ceil(w / 16), scaled_channels(512, 0.0625))
     assert emb.dtype == np.float32
 
 
-def test_conv5_1_of_a_128_px_cell_is_an_8_by_8_grid():
+def test_layer_grids_of_a_128_px_cell():
     images, labels = random_pool(1, 128, 3)
     seg = quick_fit(images, labels, max_steps=1, width=0.125)
-    assert seg.default_layer == "conv5_1" == FCNSegmenter.default_layer
-    assert seg.embed(images).shape == (1, 8, 8, 64)
+    assert seg.default_layer == "conv1_2" == FCNSegmenter.default_layer
+    assert seg.embed(images).shape == (1, 128, 128, 8)
+    assert seg.embed(images, "conv5_1").shape == (1, 8, 8, 64)
     assert seg.embed(images, "pool5").shape == (1, 4, 4, 64)
     assert seg.embed(images, "conv1_1").shape == (1, 128, 128, 8)
     assert (seg.embed(images) >= 0).all()  # post-ReLU

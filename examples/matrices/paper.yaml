@@ -11,6 +11,9 @@ description: >-
 base: ../pipelines/default.yaml
 set:
   novelty.name: knn
+  # The paper's layer. The default is conv1_2 since deeper layers of our
+  # from-scratch FCN score unseen classes as familiar (docs/results.md).
+  novelty.params.layer: conv5_1
   missions.count: 5
 axes:
   planner.name: [big_lawnmower, small_lawnmower, ipp]

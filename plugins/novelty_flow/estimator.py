@@ -50,6 +50,12 @@ class FlowParams(BaseModel):
     layer: str | None = Field(
         None, description="segmenter layer to embed; null = the segmenter's default_layer"
     )
+    patch_grid: int | None = Field(
+        8,
+        ge=1,
+        description="embeddings average-pooled to patch_grid x patch_grid patches per cell; "
+        "null = the layer's own resolution",
+    )
     pca_dim: int | None = Field(
         32, ge=2, description="PCA-whitened dimension the flow models; null = full embedding"
     )
@@ -77,6 +83,7 @@ class FlowNovelty(NoveltyEstimator):
     def __init__(
         self,
         layer: str | None = None,
+        patch_grid: int | None = 8,
         pca_dim: int | None = 32,
         transforms: int = 3,
         hidden_features: int = 64,
@@ -90,6 +97,7 @@ class FlowNovelty(NoveltyEstimator):
         embed_batch_size: int = 32,
     ) -> None:
         self.layer = layer
+        self.patch_grid = patch_grid
         self.pca_dim = pca_dim
         self.transforms = transforms
         self.hidden_features = hidden_features
@@ -108,7 +116,9 @@ class FlowNovelty(NoveltyEstimator):
     ) -> FlowNovelty:
         images = check_images(pool.images, None, "flow novelty fit (labelled pool)")
         layer = self.layer if self.layer is not None else segmenter.default_layer
-        emb = embed_patches(segmenter, images, layer, self.embed_batch_size, "flow novelty")
+        emb = embed_patches(
+            segmenter, images, layer, self.embed_batch_size, "flow novelty", self.patch_grid
+        )
         self.fit_vectors(emb.reshape(-1, emb.shape[-1]), seed=seed)
         self.segmenter_ = segmenter
         self.layer_ = layer
@@ -151,7 +161,12 @@ class FlowNovelty(NoveltyEstimator):
             raise RuntimeError("FlowNovelty.score called before fit")
         images = check_images(images, cells, "flow novelty score")
         emb = embed_patches(
-            self.segmenter_, images, self.layer_, self.embed_batch_size, "flow novelty"
+            self.segmenter_,
+            images,
+            self.layer_,
+            self.embed_batch_size,
+            "flow novelty",
+            self.patch_grid,
         )
         n, h, w, d = emb.shape
         return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)

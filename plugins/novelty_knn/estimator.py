@@ -41,6 +41,12 @@ class KNNParams(BaseModel):
     layer: str | None = Field(
         None, description="segmenter layer to embed; null = the segmenter's default_layer"
     )
+    patch_grid: int | None = Field(
+        8,
+        ge=1,
+        description="embeddings average-pooled to patch_grid x patch_grid patches per cell; "
+        "null = the layer's own resolution",
+    )
     backend: Literal["torch", "faiss_flat", "faiss_ivf", "faiss_hnsw"] = Field(
         "torch", description="search backend: exact torch or faiss flat, approximate IVF or HNSW"
     )
@@ -65,6 +71,7 @@ class KNNNovelty(NoveltyEstimator):
         self,
         k: int = 20,
         layer: str | None = None,
+        patch_grid: int | None = 8,
         backend: str = "torch",
         max_pool: int | None = None,
         embed_batch_size: int = 32,
@@ -77,6 +84,7 @@ class KNNNovelty(NoveltyEstimator):
     ) -> None:
         self.k = k
         self.layer = layer
+        self.patch_grid = patch_grid
         self.backend = backend
         self.max_pool = max_pool
         self.embed_batch_size = embed_batch_size
@@ -90,7 +98,9 @@ class KNNNovelty(NoveltyEstimator):
     def fit(self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int) -> KNNNovelty:
         images = check_images(pool.images, None, "knn novelty fit (labelled pool)")
         layer = self.layer if self.layer is not None else segmenter.default_layer
-        emb = embed_patches(segmenter, images, layer, self.embed_batch_size, "knn novelty")
+        emb = embed_patches(
+            segmenter, images, layer, self.embed_batch_size, "knn novelty", self.patch_grid
+        )
         vectors = emb.reshape(-1, emb.shape[-1])
         self.pool_indices_ = self._subsample(len(vectors), seed)
         if self.pool_indices_ is not None:
@@ -123,7 +133,12 @@ class KNNNovelty(NoveltyEstimator):
             raise RuntimeError("KNNNovelty.score called before fit")
         images = check_images(images, cells, "knn novelty score")
         emb = embed_patches(
-            self.segmenter_, images, self.layer_, self.embed_batch_size, "knn novelty"
+            self.segmenter_,
+            images,
+            self.layer_,
+            self.embed_batch_size,
+            "knn novelty",
+            self.patch_grid,
         )
         n, h, w, d = emb.shape
         return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)

@@ -10,8 +10,9 @@ Per pixel, from ``segmenter.predict_proba`` over ``K`` classes:
 The pixel map is average-pooled to ``patch_grid x patch_grid`` patches (with
 ``torch.nn.functional.adaptive_avg_pool2d``: exact block means when the cell
 size is divisible by ``patch_grid``, overlapping bins of near-equal size
-otherwise), or kept per pixel with ``patch_grid: null``. The labelled pool
-plays no role: ``fit`` only keeps the segmenter.
+otherwise; a smaller image keeps its size), or kept per pixel with
+``patch_grid: null``. The labelled pool plays no role: ``fit`` only keeps
+the segmenter.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.embedding import check_images
+from novelmap.embedding import check_images, pool_patch_grid
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
@@ -64,18 +65,7 @@ def pixel_novelty(proba: np.ndarray, measure: Measure) -> np.ndarray:
 
 def pool_patches(pixels: np.ndarray, patch_grid: int | None) -> np.ndarray:
     """Average ``(N, H, W)`` pixel values into ``(N, patch_grid, patch_grid)`` patches."""
-    if patch_grid is None:
-        return pixels
-    n, h, w = pixels.shape
-    if h < patch_grid or w < patch_grid:
-        raise UserError(
-            f"softmax novelty: images of {h} x {w} px are smaller than the "
-            f"{patch_grid} x {patch_grid} patch grid"
-        )
-    pooled = torch.nn.functional.adaptive_avg_pool2d(
-        torch.from_numpy(pixels)[:, None], (patch_grid, patch_grid)
-    )
-    return pooled[:, 0].numpy()
+    return pool_patch_grid(pixels[..., None], patch_grid)[..., 0]
 
 
 class SoftmaxNovelty(NoveltyEstimator):

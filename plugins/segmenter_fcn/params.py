@@ -26,7 +26,7 @@ class FCNParams(BaseModel):
         "learned", description="transposed convolutions (bilinear-initialised) or fixed bilinear"
     )
     embedding_layer: LayerName = Field(
-        "conv5_1", description="layer whose post-ReLU activations embed() returns by default"
+        "conv1_2", description="layer whose post-ReLU activations embed() returns by default"
     )
     # -- training -----------------------------------------------------------
     optimizer: Literal["adam", "sgd"] = Field("adam", description="optimiser")

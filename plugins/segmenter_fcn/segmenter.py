@@ -72,7 +72,7 @@ class FCNSegmenter(Segmenter):
     indices held out by the last ``fit``).
     """
 
-    default_layer = "conv5_1"
+    default_layer = "conv1_2"
 
     def __init__(
         self,
@@ -81,7 +81,7 @@ class FCNSegmenter(Segmenter):
         batch_norm: bool = True,
         dropout: float = 0.1,
         upsampling: str = "learned",
-        embedding_layer: str = "conv5_1",
+        embedding_layer: str = "conv1_2",
         optimizer: str = "adam",
         lr: float = 1e-3,
         momentum: float = 0.9,
