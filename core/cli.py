@@ -95,15 +95,35 @@ def cmd_world(args: argparse.Namespace) -> int:
     return 0
 
 
+def _seed_list(text: str) -> list[int]:
+    try:
+        return [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
+
+
 def cmd_novelty_eval(args: argparse.Namespace) -> int:
     from novelmap.config import load_config
-    from novelmap.novelty_eval import evaluate_novelty, report_markdown, save_report
+    from novelmap.novelty_eval import (
+        evaluate_novelty,
+        evaluate_novelty_seeds,
+        report_markdown,
+        save_report,
+        seeds_markdown,
+    )
 
     cfg = load_config(args.config, args.overrides)
     names = [n.strip() for n in args.estimators.split(",") if n.strip()]
-    report = evaluate_novelty(cfg, names, held_out=args.held_out, pool_size=args.pool)
+    if args.seeds is None:
+        report = evaluate_novelty(cfg, names, held_out=args.held_out, pool_size=args.pool)
+        markdown = report_markdown(report)
+    else:
+        report = evaluate_novelty_seeds(cfg, names, args.seeds, args.held_out, args.pool)
+        markdown = seeds_markdown(report)
     out = save_report(report, args.out or f"{cfg.output.dir}-novelty-eval")
-    print(report_markdown(report), end="")
+    print(markdown, end="")
     print(f"saved in {out}")
     return 0
 
@@ -144,7 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--estimators",
         default="knn,flow,softmax,random",
-        help="comma-separated novelty plugins (default: %(default)s)",
+        help="comma-separated novelty plugins, each optionally NAME@LAYER to embed "
+        "another segmenter layer, e.g. knn@conv5_1 (default: %(default)s)",
+    )
+    p.add_argument(
+        "--seeds",
+        type=_seed_list,
+        help="comma-separated seeds: repeat for each and summarise (default: the config's seed)",
     )
     p.add_argument("--held-out", help="class left out of the pool (default: the rarest)")
     p.add_argument(

@@ -14,6 +14,12 @@ The protocol (``novelmap novelty-eval``):
    reported);
 5. report AUROC, AUPR and FPR at 95 % TPR of the cell novelty (the heatmap
    mean), per estimator.
+
+An estimator is named as a novelty plugin, optionally with the segmenter
+layer it embeds: ``knn@conv5_1`` is ``knn`` with ``layer: conv5_1``, so
+layers are compared on one trained segmenter. :func:`evaluate_novelty_seeds`
+repeats the protocol for several seeds (pool draw and training) and
+summarises each estimator over them.
 """
 
 from __future__ import annotations
@@ -51,14 +57,42 @@ def class_fractions(
     return out
 
 
+def parse_estimator(
+    spec: str, registry: Registry, config: PipelineConfig, seed_param: int | None = None
+) -> tuple[str, dict]:
+    """``name`` or ``name@layer`` -> the plugin name and the params to build it with.
+
+    The config's own novelty plugin keeps its configured params; ``@layer``
+    overrides the ``layer`` parameter, which the plugin must have.
+    ``seed_param`` given, a plugin with a ``seed`` parameter (the random
+    control's field) gets it.
+    """
+    name, _, layer = spec.partition("@")
+    plugin = registry.get("novelty", name, where="--estimators")
+    params = dict(config.novelty.params) if name == config.novelty.name else {}
+    if seed_param is not None and "seed" in plugin.params.model_fields:
+        params["seed"] = seed_param
+    if layer:
+        if "layer" not in plugin.params.model_fields:
+            raise UserError(
+                f"--estimators: {spec!r}: novelty plugin {name!r} has no 'layer' parameter"
+            )
+        params["layer"] = layer
+    return name, params
+
+
 def evaluate_novelty(
     config: PipelineConfig,
     estimators: list[str],
     held_out: str | None = None,
     pool_size: int = 200,
     registry: Registry | None = None,
+    seed_params: bool = False,
 ) -> dict[str, Any]:
-    """Run the protocol of the module docstring; returns a JSON-able report."""
+    """Run the protocol of the module docstring; returns a JSON-able report.
+
+    ``seed_params``: estimators with a ``seed`` parameter get ``config.seed``.
+    """
     registry = registry or get_registry()
     world = registry.build("world", config.world.name, config.world.params).load()
     m = config.missions
@@ -114,9 +148,9 @@ def evaluate_novelty(
 
     rows = []
     for name in estimators:
-        spec = registry.get("novelty", name, where="--estimators")
-        params = config.novelty.params if name == config.novelty.name else {}
-        estimator = spec.build(params)
+        seed_param = config.seed if seed_params else None
+        plugin, params = parse_estimator(name, registry, config, seed_param)
+        estimator = registry.get("novelty", plugin).build(params)
         t0 = time.perf_counter()
         estimator.fit(pool, segmenter, grid=grid, seed=derive_seed(config.seed, 0, "novelty"))
         fit_s = time.perf_counter() - t0
@@ -146,6 +180,74 @@ def evaluate_novelty(
     }
 
 
+def evaluate_novelty_seeds(
+    config: PipelineConfig,
+    estimators: list[str],
+    seeds: list[int],
+    held_out: str | None = None,
+    pool_size: int = 200,
+    registry: Registry | None = None,
+) -> dict[str, Any]:
+    """The protocol once per seed, with a summary per estimator.
+
+    Each seed replaces ``config.seed`` (pool draw, training, fits) and the
+    ``seed`` parameter of estimators that have one, so the random control
+    draws a new field per seed and its summary is over fields.
+    """
+    if not seeds:
+        raise UserError("--seeds: expected at least one seed")
+    reports = [
+        evaluate_novelty(
+            config.model_copy(update={"seed": seed}),
+            estimators,
+            held_out,
+            pool_size,
+            registry,
+            seed_params=True,
+        )
+        for seed in seeds
+    ]
+    summary = []
+    for i, name in enumerate(estimators):
+        values = {m: np.array([r["results"][i][m] for r in reports]) for m in METRICS}
+        row: dict[str, Any] = {"estimator": name}
+        for metric, v in values.items():
+            row[metric] = {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max())}
+        summary.append(row)
+    return {
+        "world": reports[0]["world"],
+        "segmenter": reports[0]["segmenter"],
+        "held_out_class": reports[0]["held_out_class"],
+        "seeds": list(seeds),
+        "summary": summary,
+        "runs": reports,
+    }
+
+
+#: The metrics of a report row, in table order.
+METRICS = ("auroc", "aupr", "fpr95")
+
+
+def seeds_markdown(report: dict[str, Any]) -> str:
+    """Summary table (mean and range over seeds) followed by each seed's table."""
+    seeds = report["seeds"]
+    lines = [
+        f"Held-out class **{report['held_out_class']}**; seeds {', '.join(map(str, seeds))} "
+        "(pool draw and segmenter training). Mean over seeds, range in brackets.",
+        "",
+        "| estimator | AUROC | AUPR | FPR@95%TPR |",
+        "|---|---|---|---|",
+    ]
+    for row in report["summary"]:
+        cells = [
+            f"{row[m]['mean']:.3f} [{row[m]['min']:.3f}, {row[m]['max']:.3f}]" for m in METRICS
+        ]
+        lines.append(f"| {row['estimator']} | " + " | ".join(cells) + " |")
+    for seed, run in zip(seeds, report["runs"], strict=True):
+        lines += ["", f"### Seed {seed}", "", report_markdown(run).rstrip("\n")]
+    return "\n".join(lines) + "\n"
+
+
 def report_markdown(report: dict[str, Any]) -> str:
     lines = [
         f"Held-out class **{report['held_out_class']}**; pool of {report['pool_cells']} cells "
@@ -163,7 +265,9 @@ def report_markdown(report: dict[str, Any]) -> str:
 
 
 def save_report(report: dict[str, Any], out_dir: str | Path) -> Path:
+    """``novelty_eval.json`` and ``.md`` of a one-seed or a several-seed report."""
     out = Path(out_dir)
+    markdown = seeds_markdown(report) if "seeds" in report else report_markdown(report)
     write_json(out / "novelty_eval.json", json_safe(report))
-    write_text(out / "novelty_eval.md", report_markdown(report))
+    write_text(out / "novelty_eval.md", markdown)
     return out

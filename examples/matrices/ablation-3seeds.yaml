@@ -13,4 +13,10 @@ axes:
   novelty.name: [knn, flow, softmax, random]
   missions.start: [spread, fixed]
   seed: [0, 1, 2]
+# The random control draws its field from its own seed parameter: tie it to
+# the run's seed so that the seeds average over fields, not over training
+# noise alone (seed 0 is the parameter's default).
+include:
+  - {novelty.name: random, seed: 1, novelty.params.seed: 1}
+  - {novelty.name: random, seed: 2, novelty.params.seed: 2}
 output: runs/ablation
