@@ -155,7 +155,7 @@ def test_upsample_shape_and_range(ch, cw, step_f):
 
 
 def test_shadow_march_copes_with_shifts_beyond_the_map():
-    from novelmap_worlds.render import _shifted
+    from novelmap_worlds.shading import _shifted
 
     a = np.arange(12, dtype=np.float32).reshape(3, 4)
     assert _shifted(a, 1, -1).tolist() == [[0, 4, 5, 6], [0, 8, 9, 10], [0, 0, 0, 0]]

@@ -195,6 +195,7 @@ def test_params_defaults_and_constraints():
     bands=st.sampled_from([3, 4]),
 )
 @example(seed=1, height=64, width=211, bands=3)  # shadows longer than the map once broke this
+@example(seed=6414, height=64, width=64, bands=3)  # meadow for new bare ground, none on its lattice
 def test_any_size_gives_a_valid_world(seed, height, width, bands):
     world = SyntheticWorld(seed=seed, height=height, width=width, bands=bands).load()
     for data in (world.survey, world.calibration):

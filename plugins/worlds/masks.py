@@ -11,11 +11,16 @@ Box = tuple[slice, slice]
 def bounding_box(mask: np.ndarray, pad: int = 0) -> Box | None:
     """Slices of the smallest box holding every True pixel, grown by ``pad``
     and clipped to the array; ``None`` for an empty mask."""
-    rows = np.flatnonzero(mask.any(axis=1))
+    return box_of_hits(mask.any(axis=1), mask.any(axis=0), pad)
+
+
+def box_of_hits(row_hits: np.ndarray, col_hits: np.ndarray, pad: int = 0) -> Box | None:
+    """``bounding_box`` of a mask given which of its rows and columns hold a True pixel."""
+    rows = np.flatnonzero(row_hits)
     if rows.size == 0:
         return None
-    cols = np.flatnonzero(mask.any(axis=0))
-    h, w = mask.shape
+    cols = np.flatnonzero(col_hits)
+    h, w = row_hits.size, col_hits.size
     return (
         slice(max(int(rows[0]) - pad, 0), min(int(rows[-1]) + pad + 1, h)),
         slice(max(int(cols[0]) - pad, 0), min(int(cols[-1]) + pad + 1, w)),

@@ -115,10 +115,35 @@ def oriented_waves(
     its phase warped by smooth noise of ``warp`` radians so that the crests
     bend and break up like ripples in sand or wind waves on water."""
     h, w = shape
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    phase = (xx * np.float32(np.cos(angle)) + yy * np.float32(np.sin(angle))) * np.float32(
-        2 * np.pi / wavelength
-    )
+    # Broadcast row and column terms: the same float32 sums as full index grids.
+    xx = np.arange(w, dtype=np.float32)[None, :] * np.float32(np.cos(angle))
+    yy = np.arange(h, dtype=np.float32)[:, None] * np.float32(np.sin(angle))
+    phase = xx + yy
+    phase *= np.float32(2 * np.pi / wavelength)
     phase += np.float32(warp) * smooth_noise(rng, shape, scale=4 * wavelength)
     phase += np.float32(rng.uniform(0, 2 * np.pi))
     return np.sin(phase).astype(np.float32) * np.float32(np.sqrt(2.0))
+
+
+def skipped(rng: np.random.Generator, n: int) -> np.random.Generator:
+    """A copy of ``rng`` positioned as if it had drawn ``n`` float32 values.
+
+    Lets a strip draw its share of a whole-map ``rng.random(dtype=np.float32)``
+    pass without drawing the rows before it. PCG64 makes a float32 from 32 of
+    the 64 bits of each step and keeps the other half for the next value.
+    """
+    bits = rng.bit_generator
+    if not isinstance(bits, np.random.PCG64 | np.random.PCG64DXSM):
+        raise TypeError(f"skipped() needs a PCG64 generator, got {type(bits).__name__}")
+    state = bits.state
+    if n and state["has_uint32"]:  # the kept half serves the first value
+        n -= 1
+        state["has_uint32"] = 0
+    copy = type(bits)(0)  # its state is replaced below
+    copy.state = state
+    if n // 2:
+        copy.advance(n // 2)  # (advance also forgets any kept half)
+    out = np.random.Generator(copy)
+    if n % 2:
+        out.random(1, dtype=np.float32)
+    return out

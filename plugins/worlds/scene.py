@@ -14,6 +14,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from novelmap_worlds.strips import BoxedPlane
+
 CLASS_NAMES: tuple[str, ...] = ("other", "grass", "tree", "sand", "water")
 OTHER, GRASS, TREE, SAND, WATER = range(len(CLASS_NAMES))
 
@@ -81,19 +83,18 @@ class Scene:
     ``material`` is ``(H, W)`` uint8 (``Material``); ``surface`` the height of
     trees and buildings above ground in px (for shading and shadows);
     ``crown_id`` the index into ``crowns`` of the crown that is on top
-    (-1 elsewhere); ``water_depth`` in [0, 1] (0 on land); ``shore_distance``
-    the distance of land pixels to the water in px; ``wet`` in [0, 1] marks
-    sand that was lake bed or surf; ``painted`` the objects with their own
-    colours.
+    (-1 elsewhere); ``water_depth`` in [0, 1] (0 on land); ``wet`` in [0, 1]
+    marks sand that was lake bed or surf; ``painted`` the objects with their
+    own colours. The planes are read by row ranges (``plane[y0:y1]``), which
+    lets them be held as ``strips.RowBlocks`` or ``strips.BoxedPlane``.
     """
 
     material: np.ndarray
     surface: np.ndarray
     crown_id: np.ndarray
     crowns: Crowns
-    water_depth: np.ndarray
-    shore_distance: np.ndarray
-    wet: np.ndarray
+    water_depth: BoxedPlane
+    wet: BoxedPlane
     painted: list[Painted] = field(default_factory=list)
 
     @property

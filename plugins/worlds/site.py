@@ -16,7 +16,7 @@ import numpy as np
 
 from novelmap_worlds import polylines
 from novelmap_worlds.buildings import Building, place_buildings, rasterise_building
-from novelmap_worlds.masks import disc
+from novelmap_worlds.masks import bounding_box, box_shape, disc
 from novelmap_worlds.noise import smooth_noise, upsample
 from novelmap_worlds.parking import place_lots, rasterise_lot
 from novelmap_worlds.roads import (
@@ -30,6 +30,7 @@ from novelmap_worlds.roads import (
     smooth_route,
 )
 from novelmap_worlds.scene import Crowns, Material, Painted, Scene
+from novelmap_worlds.strips import BoxedPlane
 from novelmap_worlds.terrain import COARSE, Terrain, make_terrain, shore_distance, water_depth
 from novelmap_worlds.trees import forest_mask, plant_trees, stamp_canopy
 
@@ -230,10 +231,11 @@ def make_changes(
     meadow = (site.built == NOTHING) & ~site.water & ~site.soil
     candidates = meadow & (site.shore > site.terrain.beach_width.max() + 40)
     new_soil = np.zeros(site.shape, bool)
-    if bare_change > 0 and candidates.any():
+    # Blob centres lie on every 8th pixel: candidates that all miss it (tiny maps) get none.
+    ys, xs = np.nonzero(candidates[::8, ::8])
+    if bare_change > 0 and ys.size:
         n_blobs = int(np.clip(round(h * w / 1024**2), 1, 4))
         radius = np.sqrt(bare_change * h * w / n_blobs / np.pi)
-        ys, xs = np.nonzero(candidates[::8, ::8])
         wobble = smooth_noise(rng, site.shape, scale=max(radius / 2, 4.0))
         for _ in range(n_blobs):
             k = int(rng.integers(ys.size))
@@ -250,8 +252,26 @@ def make_changes(
     return Changes(level_shift=shift, new_soil=new_soil, felled=felled)
 
 
+def _wetness(sand: np.ndarray, exposed: np.ndarray, dist: np.ndarray) -> BoxedPlane:
+    """0.85 on the lake bed fallen dry, surf near the waterline, 0 elsewhere:
+    only sand is ever wet, so only the box around the sand is stored."""
+    box = bounding_box(sand)
+    if box is None:
+        return BoxedPlane(sand.shape, None, np.zeros((0, 0), np.float32))
+    wet = np.zeros(box_shape(box), np.float32)
+    wet[exposed[box]] = 0.85
+    near = dist[box]
+    surf = sand[box] & (near < 6.0)
+    wet[surf] = np.maximum(wet[surf], 0.6 * np.exp(-near[surf] / 3.0))
+    return BoxedPlane(sand.shape, box, wet)
+
+
 def rasterise(site: Site, changes: Changes = Changes()) -> Scene:
-    """The site as it looks in one epoch: materials, surface heights, crowns."""
+    """The site as it looks in one epoch: materials, surface heights, crowns.
+
+    Each full-size temporary is dropped as soon as it has served: two epochs'
+    scenes and the site are held at once, so this step sets the peak memory.
+    """
     terrain = site.terrain
     if changes.level_shift:
         water = terrain.water(changes.level_shift)
@@ -259,11 +279,18 @@ def rasterise(site: Site, changes: Changes = Changes()) -> Scene:
     else:
         water, dist = site.water, site.shore
     exposed = site.water & ~water  # lake bed fallen dry
-    sand = ~water & ((dist < terrain.beach_width) | exposed)
+    sand = dist < terrain.beach_width
+    sand |= exposed
+    sand &= ~water
+    wet = _wetness(sand, exposed, dist)
+    del exposed, dist
+
     material = np.full(site.shape, Material.GRASS, np.uint8)
-    soil = site.soil if changes.new_soil is None else site.soil | changes.new_soil
-    material[soil] = Material.SOIL
+    material[site.soil] = Material.SOIL
+    if changes.new_soil is not None:
+        material[changes.new_soil] = Material.SOIL
     material[sand] = Material.SAND
+    del sand
     material[water] = Material.WATER
     built = site.built != NOTHING
     material[built] = site.built[built]
@@ -272,22 +299,20 @@ def rasterise(site: Site, changes: Changes = Changes()) -> Scene:
     surface = site.built_surface.copy()
     crown_id = np.full(site.shape, -1, np.int32)
     stamp_canopy(crowns, surface, crown_id)
-    canopy = crown_id >= 0
     # Small gaps between crowns are mapped as canopy, as an annotator would.
-    closed = cv2.morphologyEx(canopy.view(np.uint8), cv2.MORPH_CLOSE, disc(3)).view(bool)
-    material[closed & ~built & ~water] = Material.CANOPY
-
-    wet = np.zeros(site.shape, np.float32)
-    wet[exposed] = 0.85
-    surf = sand & (dist < 6.0)
-    wet[surf] = np.maximum(wet[surf], 0.6 * np.exp(-dist[surf] / 3.0))
+    closed = cv2.morphologyEx((crown_id >= 0).view(np.uint8), cv2.MORPH_CLOSE, disc(3)).view(bool)
+    np.logical_not(built, out=built)  # now: not built
+    closed &= built
+    del built
+    closed &= ~water
+    material[closed] = Material.CANOPY
+    del closed
     return Scene(
         material=material,
         surface=surface,
         crown_id=crown_id,
         crowns=crowns,
         water_depth=water_depth(water, terrain.lake_radius_px),
-        shore_distance=dist,
         wet=wet,
         painted=site.painted,
     )

@@ -19,9 +19,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap.interfaces import MapData, World, WorldSource
 from novelmap_worlds.appearance import AUTUMN, SURVEY, blend
-from novelmap_worlds.render import make_textures, render
-from novelmap_worlds.scene import CLASS_NAMES
-from novelmap_worlds.site import Changes, build_site, make_changes, rasterise
+from novelmap_worlds.render import SCENE_PLANES, Painter, make_textures, paint
+from novelmap_worlds.scene import CLASS_NAMES, Scene
+from novelmap_worlds.site import build_site, make_changes, rasterise
+from novelmap_worlds.strips import hold_in_blocks
 
 #: One generator per part of the generator, spawned from the seed in this
 #: order, so that e.g. changing the buildings' draws leaves the trees alone.
@@ -86,6 +87,13 @@ class SyntheticParams(BaseModel):
     )
 
 
+def _for_painting(scene: Scene) -> tuple[Scene, np.ndarray]:
+    """``scene`` with its planes moved into row blocks for painting, and its labels."""
+    labels = scene.labels()
+    hold_in_blocks(scene, SCENE_PLANES)
+    return scene, labels
+
+
 class SyntheticWorld(WorldSource):
     """Generates the map on ``load()``; see the module docstring."""
 
@@ -113,30 +121,33 @@ class SyntheticWorld(WorldSource):
         self.lake_change = lake_change
         self.bare_change = bare_change
 
-    def _epoch(self, site, changes, look, textures, rng) -> MapData:
-        # The scene is dropped as soon as the epoch is painted: keeping it
-        # alive through the next epoch would double the peak memory.
-        scene = rasterise(site, changes)
-        return MapData(render(scene, look, textures, rng, self.bands), scene.labels())
-
     def load(self) -> World:
         seeds = np.random.SeedSequence(self.seed).spawn(len(STREAMS))
         rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
         shape = (self.height, self.width)
         site = build_site(rngs, shape, self.water_fraction, self.tree_cover)
-        textures = make_textures(rngs["texture"], shape)
-
-        survey = self._epoch(site, Changes(), SURVEY, textures, rngs["survey"])
-        calibration = None
+        # Peak memory: the calibration scene is laid out first (it needs the
+        # most temporaries), the layout goes before the textures come, and
+        # the painter frees the rows of scenes and textures as it paints.
+        epochs = []
         if self.calibration:
             changes = make_changes(rngs["changes"], site, self.lake_change, self.bare_change)
             look = blend(SURVEY, AUTUMN, self.season_shift)
-            calibration = self._epoch(site, changes, look, textures, rngs["calibration"])
+            epochs.append((*_for_painting(rasterise(site, changes)), look, rngs["calibration"]))
+            del changes
+        scene = rasterise(site)
+        del site
+        epochs.insert(0, (*_for_painting(scene), SURVEY, rngs["survey"]))
+        painters = [Painter(scene, look, rng, self.bands) for scene, _, look, rng in epochs]
+        images = paint(painters, make_textures(rngs["texture"], shape, in_blocks=True))
+        survey, *later = (
+            MapData(image, labels) for image, (_, labels, _, _) in zip(images, epochs, strict=True)
+        )
         return World(
             survey=survey,
             class_names=CLASS_NAMES,
             ignore_index=255,
-            calibration=calibration,
+            calibration=later[0] if later else None,
             band_names=BAND_NAMES[: self.bands],
             name=f"synthetic-{self.seed}",
         )

@@ -17,6 +17,7 @@ from scipy import ndimage
 
 from novelmap_worlds.masks import bounding_box, box_shape, largest_component
 from novelmap_worlds.noise import fractal_noise, smooth_noise, upsample
+from novelmap_worlds.strips import BoxedPlane
 
 COARSE = 8
 #: Shoreline wiggle, in px: how far pixel-scale noise moves the waterline.
@@ -190,13 +191,12 @@ def shore_distance(water: np.ndarray) -> np.ndarray:
     return out
 
 
-def water_depth(water: np.ndarray, lake_radius_px: float) -> np.ndarray:
-    """Relative depth in [0, 1): shallow at the shore, deep in the middle."""
-    depth = np.zeros(water.shape, np.float32)
+def water_depth(water: np.ndarray, lake_radius_px: float) -> BoxedPlane:
+    """Relative depth in [0, 1): shallow at the shore, deep in the middle
+    (0 on land, so only the lake's box is stored)."""
     box = bounding_box(water, pad=1)
     if box is None:
-        return depth
+        return BoxedPlane(water.shape, None, np.zeros((0, 0), np.float32))
     inner = cv2.distanceTransform(np.ascontiguousarray(water[box]).view(np.uint8), cv2.DIST_L2, 5)
     scale = np.float32(max(0.35 * lake_radius_px, 4.0))
-    depth[box] = 1.0 - np.exp(-inner / scale)
-    return depth
+    return BoxedPlane(water.shape, box, 1.0 - np.exp(-inner / scale))
