@@ -9,7 +9,7 @@ world:
 segmenter:
   name: fcn
 novelty:
-  name: knn             # k = 20 nearest labelled conv5_1 embeddings by default
+  name: knn             # k = 20 nearest labelled patch embeddings (fcn: conv1_2)
 planner:
   name: ipp
 missions:
