@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 from support_novelty import IdentityEmbedder, grid_for, pool_of, unseen_class_case
@@ -41,9 +41,14 @@ def gaussian_fit():
 @given(
     n=st.integers(10, 80), full=st.integers(2, 7), dim=st.integers(1, 7), seed=st.integers(0, 999)
 )
+@example(n=10, full=7, dim=7, seed=133)  # a near-singular random mixing once hit the floor
 def test_whitened_pool_has_zero_mean_and_unit_covariance(n, full, dim, seed):
     rng = np.random.default_rng(seed)
-    mixing, shift = rng.standard_normal((full, full)), rng.standard_normal(full)
+    # A well-conditioned mixing (rotation times scales in [0.3, 3]): directions
+    # below RELATIVE_VARIANCE_FLOOR are floored on purpose and not unit after.
+    rotation, _ = np.linalg.qr(rng.standard_normal((full, full)))
+    mixing = rotation * rng.uniform(0.3, 3.0, size=full)
+    shift = rng.standard_normal(full)
     x = rng.standard_normal((n, full)) @ mixing + shift
     w = PCAWhitener.fit(x, dim)
     assert w.dim == min(dim, full, n - 1)
