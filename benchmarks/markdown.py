@@ -73,11 +73,14 @@ def scoring(rows: list[dict]) -> str:
         if "error" in r:
             out.append(["error: " + r["error"], "", "", ""])
             continue
+        layer = r.get("layer", "conv5_1")  # runs before the layer was recorded used conv5_1
+        full = r.get("flow_added_vs_full_forward")
         out += [
-            ["forward pass to conv5_1 (embed)", _ms(r["forward_embed"]), "1 (baseline)", ""],
+            [f"forward pass to {layer} (embed, pooled)", _ms(r["forward_embed"]), "1 (baseline)", ""],
             ["forward pass, whole net (predict_proba)", _ms(r["forward_proba"]), "", ""],
             ["flow: whitening + MAF on 64 vectors", _ms(r["flow_vectors"]),
-             _x(r["flow_added_vs_forward"], 3), "target < 0.10"],
+             _x(r["flow_added_vs_forward"], 3),
+             f"x{full:.3f} of predict_proba; target < 0.10" if full else "target < 0.10"],
             ["flow: score (embed + flow)", _ms(r["flow_score"]), _x(r["flow_score_vs_forward"]), ""],
             ["knn (torch exact, 12,800-vector pool) on 64 vectors", _ms(r["knn_vectors"]),
              _x(r["knn_added_vs_forward"], 3), ""],
