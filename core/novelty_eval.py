@@ -35,7 +35,7 @@ from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import LabelledPool
 from novelmap.metrics import aupr, auroc, fpr_at_tpr
-from novelmap.registry import Registry, get_registry
+from novelmap.registry import PluginSpec, Registry, get_registry
 from novelmap.results import json_safe, write_json, write_text
 from novelmap.scoring import score_map
 from novelmap.seeding import derive_rng, derive_seed
@@ -59,8 +59,8 @@ def class_fractions(
 
 def parse_estimator(
     spec: str, registry: Registry, config: PipelineConfig, seed_param: int | None = None
-) -> tuple[str, dict]:
-    """``name`` or ``name@layer`` -> the plugin name and the params to build it with.
+) -> tuple[PluginSpec, dict]:
+    """``name`` or ``name@layer`` -> the novelty plugin and the params to build it with.
 
     The config's own novelty plugin keeps its configured params; ``@layer``
     overrides the ``layer`` parameter, which the plugin must have.
@@ -78,7 +78,7 @@ def parse_estimator(
                 f"--estimators: {spec!r}: novelty plugin {name!r} has no 'layer' parameter"
             )
         params["layer"] = layer
-    return name, params
+    return plugin, params
 
 
 def evaluate_novelty(
@@ -150,7 +150,7 @@ def evaluate_novelty(
     for name in estimators:
         seed_param = config.seed if seed_params else None
         plugin, params = parse_estimator(name, registry, config, seed_param)
-        estimator = registry.get("novelty", plugin).build(params)
+        estimator = plugin.build(params)
         t0 = time.perf_counter()
         estimator.fit(pool, segmenter, grid=grid, seed=derive_seed(config.seed, 0, "novelty"))
         fit_s = time.perf_counter() - t0

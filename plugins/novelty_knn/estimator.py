@@ -1,9 +1,10 @@
 """kNN novelty: how far a patch's embedding is from its nearest labelled ones.
 
 Every labelled cell is embedded with the segmenter (layer ``layer``, by
-default the segmenter's ``default_layer``, ``conv5_1`` for the FCN); each
-patch of the patch grid gives one vector, all of them L2-normalised form the
-pool. A new patch's novelty is
+default the segmenter's ``default_layer``, ``conv1_2`` for the FCN) and the
+layer's map average-pooled to a ``patch_grid x patch_grid`` patch grid (8 x 8:
+16 px patches of a 128 px cell; see ``novelmap.embedding.pool_patch_grid``);
+each patch gives one vector, all of them L2-normalised form the pool. A new patch's novelty is
 
     novelty = 1 - (1/k) * sum_{j=1..k} cos(e, e_j)
 

@@ -9,9 +9,10 @@ Data handling, in order:
   from keep seeing the inputs they were trained on.
 * Images are padded at the bottom and right to a multiple of 32 by edge
   replication (labels with the ignore index), and outputs are cropped back.
-* ``embed`` returns post-ReLU activations (the paper takes conv5_1
-  activations) as ``(N, h, w, D)`` with ``h = ceil(H / stride)``: the cells of
-  the feature grid that see at least one real (non-padding) pixel.
+* ``embed`` returns post-ReLU activations (``conv1_2`` by default; the paper
+  takes conv5_1 of a pretrained VGG-16, see docs/results.md) as
+  ``(N, h, w, D)`` with ``h = ceil(H / stride)``: the cells of the feature
+  grid that see at least one real (non-padding) pixel.
 
 Training: cross-entropy with ``ignore_index`` and optional inverse-frequency
 class weights; a random dihedral symmetry per cell as augmentation; Adam or
