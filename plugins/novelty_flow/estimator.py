@@ -4,8 +4,9 @@ The pool's patch embeddings (layer ``layer``, by default the segmenter's
 ``default_layer``, pooled to the ``patch_grid`` as ``knn`` pools them) are
 PCA-whitened to ``pca_dim`` dimensions (see ``whitening``), and a masked
 autoregressive flow is fitted to them by maximum likelihood on a random
-1 - ``val_fraction`` of the vectors, with early stopping on the rest and at most ``max_steps`` optimisation steps, so the fit
-time is bounded whatever the pool size (see ``training``). A patch's novelty is
+1 - ``val_fraction`` of the vectors, with early stopping on the rest and at
+most ``max_steps`` optimisation steps, so the fit time is bounded whatever
+the pool size (see ``training``). A patch's novelty is
 
     novelty = -log p_Z(z),   z = whiten(embedding)
 
