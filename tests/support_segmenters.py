@@ -10,7 +10,9 @@ testing the whole-map tiling.
 from __future__ import annotations
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict
 
+from novelmap import hookimpl
 from novelmap.errors import UserError
 from novelmap.interfaces import EpochCallback, Segmenter
 
@@ -229,3 +231,24 @@ def textured_cells(
         images[i] = np.clip(0.3 + 0.4 * texture[..., None] + noise, 0, 1)
         labels[i] = lab
     return images, labels
+
+
+class _NoParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class NearestMeanPlugin:
+    """Registers ``NearestClassMeanSegmenter`` as the segmenter ``nearest_mean``."""
+
+    @hookimpl
+    def novelmap_register_segmenters(self, register):
+        register("nearest_mean", NearestClassMeanSegmenter, _NoParams, "test: per-pixel rule")
+
+
+def registry_with_nearest_mean():
+    """novelmap's own plugins plus ``nearest_mean`` (no third-party autoload)."""
+    from novelmap.registry import Registry, make_plugin_manager
+
+    pm, provided = make_plugin_manager(autoload=False)
+    pm.register(NearestMeanPlugin(), name="nearest-mean")
+    return Registry(pm, provided)

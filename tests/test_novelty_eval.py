@@ -6,32 +6,16 @@ import json
 
 import numpy as np
 import pytest
-from pydantic import BaseModel, ConfigDict
-from support_segmenters import NearestClassMeanSegmenter
+from support_segmenters import registry_with_nearest_mean
 
-from novelmap import hookimpl
 from novelmap.config import load_config
 from novelmap.errors import UserError
 from novelmap.novelty_eval import evaluate_novelty, evaluate_novelty_seeds, save_report
 
 
-class _NoParams(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class _NearestMeanPlugin:
-    @hookimpl
-    def novelmap_register_segmenters(self, register):
-        register("nearest_mean", NearestClassMeanSegmenter, _NoParams, "test: per-pixel rule")
-
-
 @pytest.fixture(scope="module")
 def registry():
-    from novelmap.registry import Registry, make_plugin_manager
-
-    pm, provided = make_plugin_manager(autoload=False)
-    pm.register(_NearestMeanPlugin(), name="nearest-mean")
-    return Registry(pm, provided)
+    return registry_with_nearest_mean()
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from pydantic import BaseModel, ConfigDict
-from support_segmenters import NearestClassMeanSegmenter
+from support_segmenters import registry_with_nearest_mean
 
 from novelmap import hookimpl
 from novelmap.pipeline import run_pipeline
@@ -91,22 +90,8 @@ def test_an_interrupted_run_resumes_and_loses_nothing(tiny_run, tmp_path):
     assert _without_times(resumed.records) == _without_times(tiny_run.records)
 
 
-class _NoParams(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class _SwapSegmenter:
-    @hookimpl
-    def novelmap_register_segmenters(self, register):
-        register("nearest_mean", NearestClassMeanSegmenter, _NoParams, "test: per-pixel rule")
-
-
 def test_another_segmenter_runs_the_whole_pipeline(tmp_path):
-    from novelmap.registry import Registry, make_plugin_manager
-
-    pm, provided = make_plugin_manager(autoload=False)
-    pm.register(_SwapSegmenter(), name="swap")
-    registry = Registry(pm, provided)
+    registry = registry_with_nearest_mean()
     config = {**TINY, "segmenter": {"name": "nearest_mean"}, "novelty": {"name": "knn"}}
     result = run_pipeline(config, out=tmp_path / "run", registry=registry)
     assert [r["planner"] for r in result.records] == ["small_lawnmower", "ipp"]
