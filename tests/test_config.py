@@ -10,8 +10,11 @@ BAD = [
         {"planner": {"name": "ipp", "params": {"visted_penalty": 2}}},
         "planner.params.visted_penalty: unknown parameter; did you mean 'visited_penalty'?",
     ),
-    ({"missions": {"count": "five"}}, "missions.count: expected an integer >= 1, got 'five'"),
-    ({"missions": {"count": 0}}, "missions.count: expected an integer >= 1, got 0"),
+    (
+        {"missions": {"count": "five"}},
+        "missions.count: expected an integer >= 1 and <= 1000, got 'five'",
+    ),
+    ({"missions": {"count": 0}}, "missions.count: expected an integer >= 1 and <= 1000, got 0"),
     ({"missions": {"cont": 3}}, "missions.cont: unknown key; did you mean 'count'?"),
     ({"plannr": {"name": "ipp"}}, "plannr: unknown key; did you mean 'planner'?"),
     (
@@ -29,7 +32,7 @@ BAD = [
         "missions.start: expected 'spread', 'fixed' or a list of [row, col] cells, got 'everywhere'",
     ),
     ({"output": {"save_maps": "maybe"}}, "output.save_maps: expected true or false, got 'maybe'"),
-    ({"seed": -1}, "seed: expected an integer >= 0, got -1"),
+    ({"seed": -1}, "seed: expected an integer >= 0 and <= 4294967295, got -1"),
     ({"planner": {"name": 3}}, "planner.name: expected a string, got 3"),
     ({"planner": "ipp"}, "planner: expected a mapping, got 'ipp'"),
     (
