@@ -80,12 +80,50 @@ class World:
         return len(self.class_names)
 
 
+@dataclass(frozen=True)
+class MapInfo:
+    """Size and band count of one map, known before its pixels are read."""
+
+    height: int
+    width: int
+    bands: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+
+@dataclass(frozen=True)
+class WorldInfo:
+    """What a world will hold, read from metadata only: the run checks it before
+    anything is written or trained. ``calibration`` and ``test`` are ``None``
+    when the world has no such map."""
+
+    survey: MapInfo
+    class_names: tuple[str, ...]
+    calibration: MapInfo | None = None
+    test: MapInfo | None = None
+
+    @classmethod
+    def of(cls, world: World) -> WorldInfo:
+        def info(m: MapData | None) -> MapInfo | None:
+            return None if m is None else MapInfo(*m.shape, m.bands)
+
+        return cls(info(world.survey), world.class_names, info(world.calibration), info(world.test))
+
+
 class WorldSource(ABC):
     """A world plugin: its parameters go to ``__init__``, ``load`` builds the world."""
 
     @abstractmethod
     def load(self) -> World:
         """Read or generate the maps. Raise ``novelmap.errors.UserError`` on bad input."""
+
+    def describe(self) -> WorldInfo:
+        """Sizes, bands, classes and which maps exist, without reading or painting
+        whole maps where the format allows; raise ``UserError`` on bad input, as
+        ``load`` would. The default loads the world: override it when that is slow."""
+        return WorldInfo.of(self.load())
 
 
 EpochCallback = Callable[[int, float], None]
@@ -129,6 +167,12 @@ class Segmenter(ABC):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Both outputs; segmenters override this to share one forward pass."""
         return self.predict_proba(images), self.embed(images, layer)
+
+    def held_out(self) -> np.ndarray | None:
+        """Indices into the last ``fit``'s images that it did not train on (for
+        example an early-stopping share), or ``None``. The pipeline calibrates
+        alpha and beta on them when the world has no calibration map."""
+        return None
 
     def save(self, path: str) -> None:
         """Write a checkpoint to exactly ``path`` that ``load`` reads back without executing code."""

@@ -1,7 +1,10 @@
-"""Small files for the world tests: a RIT-18-shaped .mat (v5 and v7.3) and raster pairs."""
+"""Small files for the world tests: a RIT-18-shaped .mat (v5 and v7.3), raster pairs,
+PNGs of every colour type written byte by byte, and files whose headers claim huge maps."""
 
 from __future__ import annotations
 
+import struct
+import zlib
 from functools import lru_cache
 from pathlib import Path
 
@@ -110,3 +113,69 @@ def ramp_image(shape: tuple[int, int], bands: int, dtype=np.uint8) -> np.ndarray
 def synthetic(seed: int = 0, size: int = 512, **params):
     """A synthetic world, cached: several tests look at the same one."""
     return SyntheticWorld(seed=seed, height=size, width=size, **params).load()
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def write_png_raw(
+    path: Path,
+    pixels: np.ndarray,
+    colour_type: int,
+    depth: int = 8,
+    trns: bytes | None = None,
+    palette: bytes | None = None,
+) -> None:
+    """A PNG written chunk by chunk, for colour types and chunks OpenCV cannot
+    write: ``pixels`` ``(H, W)`` or ``(H, W, C)`` of samples (bit depth 1, 8 or
+    16), an optional PLTE (``palette``, RGB triples) and tRNS (``trns``)."""
+    h, w = pixels.shape[:2]
+    samples = pixels.reshape(h, w, -1)
+    if depth == 16:
+        rows = samples.astype(">u2").reshape(h, -1).view(np.uint8).reshape(h, -1)
+    elif depth == 8:
+        rows = samples.astype(np.uint8).reshape(h, -1)
+    else:
+        assert depth == 1 and samples.shape[2] == 1
+        rows = np.packbits(samples.reshape(h, w).astype(bool), axis=1)
+    raw = b"".join(b"\x00" + row.tobytes() for row in rows)  # filter 0 per row
+    out = b"\x89PNG\r\n\x1a\n" + _png_chunk(
+        b"IHDR", struct.pack(">IIBBBBB", w, h, depth, colour_type, 0, 0, 0)
+    )
+    if palette is not None:
+        out += _png_chunk(b"PLTE", palette)
+    if trns is not None:
+        out += _png_chunk(b"tRNS", trns)
+    out += _png_chunk(b"IDAT", zlib.compress(raw)) + _png_chunk(b"IEND", b"")
+    Path(path).write_bytes(out)
+
+
+def write_png_header(path: Path, height: int, width: int, colour_type: int = 2) -> None:
+    """A PNG whose IHDR claims ``height`` x ``width`` px, with almost no image data."""
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, 0)
+    body = _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", zlib.compress(b"\x00" * 16))
+    Path(path).write_bytes(b"\x89PNG\r\n\x1a\n" + body + _png_chunk(b"IEND", b""))
+
+
+def write_huge_tiff(path: Path, height: int, width: int, bands: int = 3, dtype=np.uint8) -> None:
+    """A TIFF whose tags claim ``height`` x ``width`` px in one strip; the file
+    holds 8 x 8 px. Reading its pixels would need height * width * bands bytes."""
+    tiny = np.zeros((8, 8, bands) if bands > 1 else (8, 8), dtype)
+    photometric = "rgb" if bands == 3 else "minisblack"
+    tifffile.imwrite(path, tiny, photometric=photometric, metadata=None)
+    with tifffile.TiffFile(path) as tif:
+        tags, order = tif.pages[0].tags, tif.byteorder
+        patches = [
+            (tags[name].valueoffset, value)
+            for name, value in (
+                ("ImageWidth", width),
+                ("ImageLength", height),
+                ("RowsPerStrip", height),
+            )
+        ]
+        assert all(tags[name].dtype == 4 for name in ("ImageWidth", "ImageLength", "RowsPerStrip"))
+    with open(path, "r+b") as f:
+        for offset, value in patches:
+            f.seek(offset)
+            f.write(struct.pack(order + "I", value))

@@ -6,7 +6,12 @@ integer class ids (a single-band raster; ids listed in ``ignore_values`` mean
 "unlabelled") or an RGB colour-coded mask with a ``colours`` table from class
 name to colour. An optional calibration pair (image + labels) of the same
 site at another time, and an optional test pair, are read the same way and
-scaled with the survey's scaling.
+scaled with the survey's scaling. They may differ in size from the survey (each
+is kept as it is) but must have as many bands as the survey.
+
+``describe`` and the start of ``load`` check everything the rasters' headers
+decide (files, formats, sizes, band choice, label layout, matching bands)
+before any pixel is read, so that no map is scaled or decoded in vain.
 """
 
 from __future__ import annotations
@@ -17,14 +22,17 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap.errors import UserError
-from novelmap.interfaces import MapData, World, WorldSource
+from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
 from novelmap_worlds.classes import IGNORE, check_label_values, merge_lookup
 from novelmap_worlds.raster import (
     Normalise,
     Scaling,
     as_bands,
+    check_band_choice,
     check_bands,
+    check_scaling_params,
     fit_scaling,
+    raster_header,
     read_raster,
     select_bands,
 )
@@ -108,6 +116,46 @@ def _pack(rgb: np.ndarray) -> np.ndarray:
     return (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
 
 
+def colour_table(
+    class_names: list[str],
+    colours: dict[str, Colour],
+    ignore_colours: list[Colour],
+    where: str,
+) -> dict[tuple[int, int, int], int]:
+    """``{(r, g, b): class id or IGNORE}``; colours naming unknown classes or
+    malformed colours are errors."""
+    unknown_names = [n for n in colours if n not in class_names]
+    if unknown_names:
+        raise UserError(
+            f"{where}: colours name {', '.join(map(repr, unknown_names))}, not among class_names ({', '.join(class_names)})"
+        )
+    table = {parse_colour(c, where): class_names.index(n) for n, c in colours.items()}
+    for c in ignore_colours:
+        table[parse_colour(c, where)] = IGNORE
+    return table
+
+
+def check_colour_mask_layout(shape: tuple[int, ...], dtype: np.dtype, where: str) -> None:
+    """A colour mask is ``(H, W, 3 or 4)`` uint8 (checked on a header or an array)."""
+    if len(shape) != 3 or shape[2] not in (3, 4):
+        raise UserError(f"{where}: a colour mask needs 3 or 4 channels, found shape {shape}")
+    if dtype != np.uint8:
+        raise UserError(f"{where}: a colour mask needs 8-bit channels, found {dtype}")
+
+
+def check_class_id_layout(shape: tuple[int, ...], dtype: np.dtype, where: str) -> None:
+    """Class ids are one band of integers or integral floats (header or array)."""
+    if len(shape) == 3 and shape[2] == 1:
+        shape = shape[:2]
+    if len(shape) != 2:
+        raise UserError(
+            f"{where}: labels have shape {shape}; expected one band of class ids, "
+            "or give a colours table to read an RGB colour mask"
+        )
+    if not (np.issubdtype(dtype, np.integer) or np.issubdtype(dtype, np.floating)):
+        raise UserError(f"{where}: labels are {dtype}; expected integer class ids")
+
+
 def decode_colour_mask(
     mask: np.ndarray,
     class_names: list[str],
@@ -116,18 +164,8 @@ def decode_colour_mask(
     where: str,
 ) -> np.ndarray:
     """Class ids (uint8) of an RGB(A) colour mask; an unlisted colour is an error."""
-    unknown_names = [n for n in colours if n not in class_names]
-    if unknown_names:
-        raise UserError(
-            f"{where}: colours name {', '.join(map(repr, unknown_names))}, not among class_names ({', '.join(class_names)})"
-        )
-    if mask.ndim != 3 or mask.shape[2] not in (3, 4):
-        raise UserError(f"{where}: a colour mask needs 3 or 4 channels, found shape {mask.shape}")
-    if mask.dtype != np.uint8:
-        raise UserError(f"{where}: a colour mask needs 8-bit channels, found {mask.dtype}")
-    table = {parse_colour(c, where): class_names.index(n) for n, c in colours.items()}
-    for c in ignore_colours:
-        table[parse_colour(c, where)] = IGNORE
+    table = colour_table(class_names, colours, ignore_colours, where)
+    check_colour_mask_layout(mask.shape, mask.dtype, where)
     keys = np.array([(r << 16) | (g << 8) | b for r, g, b in table], np.int32)
     values = np.array(list(table.values()), np.uint8)
     order = np.argsort(keys)
@@ -148,22 +186,16 @@ def decode_colour_mask(
 
 def read_class_ids(labels: np.ndarray, where: str) -> np.ndarray:
     """A single-band label raster as integer ids (integral floats are accepted)."""
-    if labels.ndim == 3 and labels.shape[2] == 1:
+    check_class_id_layout(labels.shape, labels.dtype, where)
+    if labels.ndim == 3:
         labels = labels[..., 0]
-    if labels.ndim != 2:
-        raise UserError(
-            f"{where}: labels have shape {labels.shape}; expected one band of class ids, "
-            "or give a colours table to read an RGB colour mask"
-        )
     if np.issubdtype(labels.dtype, np.integer):
         return labels
-    if np.issubdtype(labels.dtype, np.floating):
-        if not np.all(np.isfinite(labels)) or not np.all(labels == np.round(labels)):
-            raise UserError(
-                f"{where}: {labels.dtype} labels hold non-integer values; expected integer class ids"
-            )
-        return labels.astype(np.int64)
-    raise UserError(f"{where}: labels are {labels.dtype}; expected integer class ids")
+    if not np.all(np.isfinite(labels)) or not np.all(labels == np.round(labels)):
+        raise UserError(
+            f"{where}: {labels.dtype} labels hold non-integer values; expected integer class ids"
+        )
+    return labels.astype(np.int64)
 
 
 class OrthomosaicWorld(WorldSource):
@@ -237,20 +269,69 @@ class OrthomosaicWorld(WorldSource):
             return ~np.all(np.isnan(image), axis=2)
         return ~np.all(image == self.nodata, axis=2)
 
+    def _inspect_pair(self, image_path: str, labels_path: str) -> MapInfo:
+        """The checks of ``_read_pair`` that the rasters' headers decide."""
+        image = raster_header(image_path, "orthomosaic image")
+        bands = check_band_choice(image.bands, self.bands, f"orthomosaic: {image_path}")
+        labels = raster_header(labels_path, "orthomosaic labels")
+        _check_same_size(image_path, image.shape, labels_path, labels.shape)
+        where = f"orthomosaic: {labels_path}"
+        if self.colours:
+            colour_table(self.class_names, self.colours, self.ignore_colours or [], where)
+            check_colour_mask_layout(labels.shape, labels.dtype, where)
+        else:
+            check_class_id_layout(labels.shape, labels.dtype, where)
+        return MapInfo(image.shape[0], image.shape[1], bands)
+
+    def _inspect(self) -> tuple[WorldInfo, np.ndarray]:
+        """Everything ``load`` would reject that parameters and headers decide,
+        before any pixel is read; the world's info and the class look-up table."""
+        self._check_params()
+        lut, class_names = merge_lookup(self.class_names, self.merge, "orthomosaic")
+        survey = self._inspect_pair(self.image, self.labels)
+        others: dict[str, MapInfo | None] = {"calibration": None, "test": None}
+        for kind in others:
+            image_path = getattr(self, f"{kind}_image")
+            if image_path:
+                info = self._inspect_pair(image_path, getattr(self, f"{kind}_labels"))
+                self._check_band_count(kind, image_path, info.bands, survey.bands)
+                others[kind] = info
+        check_scaling_params(self.normalise, f"orthomosaic: {self.image}", self.max_value)
+        self._band_names(survey.bands)
+        return WorldInfo(survey, class_names, others["calibration"], others["test"]), lut
+
+    def _check_band_count(self, kind: str, image_path: str, found: int, survey: int) -> None:
+        if found != survey:
+            raise UserError(
+                f"orthomosaic: {kind} image {image_path} has {found} band{'s' if found != 1 else ''} "
+                f"but the survey image {self.image} has {survey}; expected the same bands "
+                "(pick them with the bands parameter)"
+            )
+
     def _read_pair(
-        self, image_path: str, labels_path: str, lut: np.ndarray, scaling: Scaling | None
-    ):
+        self,
+        kind: str,
+        image_path: str,
+        labels_path: str,
+        lut: np.ndarray,
+        scaling: Scaling | None,
+        expected: MapInfo,
+    ) -> tuple[MapData, Scaling]:
         image = select_bands(
             as_bands(read_raster(image_path, "orthomosaic image")),
             self.bands,
             f"orthomosaic: {image_path}",
         )
-        raw = read_raster(labels_path, "orthomosaic labels")
-        if raw.shape[:2] != image.shape[:2]:
+        if image.shape != expected.shape + (expected.bands,):
             raise UserError(
-                f"orthomosaic: image {image_path} is {image.shape[0]} x {image.shape[1]} px but labels "
-                f"{labels_path} are {raw.shape[0]} x {raw.shape[1]} px; expected the same size"
+                f"orthomosaic: {image_path} decodes to {' x '.join(map(str, image.shape))} "
+                f"(rows x cols x bands) but its header says {expected.height} x {expected.width} x "
+                f"{expected.bands}; the file may be damaged"
             )
+        if scaling is not None:  # the survey's scaling, one divisor per survey band
+            self._check_band_count(kind, image_path, image.shape[2], len(scaling.divisor))
+        raw = read_raster(labels_path, "orthomosaic labels")
+        _check_same_size(image_path, image.shape, labels_path, raw.shape)
         where = f"orthomosaic: {labels_path}"
         if self.colours:
             ids = decode_colour_mask(
@@ -288,28 +369,48 @@ class OrthomosaicWorld(WorldSource):
             return ("red", "green", "blue")
         return tuple(f"band_{b}" for b in (self.bands or range(1, n + 1)))
 
+    def describe(self) -> WorldInfo:
+        """Sizes and bands from the rasters' headers (TIFF tags, PNG IHDR, JPEG
+        SOF); no pixel is read. Label values, NaN or constant bands and the
+        scaling's fit need the pixels and are left to ``load``."""
+        return self._inspect()[0]
+
     def load(self) -> World:
-        self._check_params()
-        lut, class_names = merge_lookup(self.class_names, self.merge, "orthomosaic")
-        survey, scaling = self._read_pair(self.image, self.labels, lut, None)
-        calibration = test = None
-        if self.calibration_image:
-            calibration, _ = self._read_pair(
-                self.calibration_image, self.calibration_labels, lut, scaling
+        info, lut = self._inspect()
+        survey, scaling = self._read_pair("survey", self.image, self.labels, lut, None, info.survey)
+        if not (survey.labels != IGNORE).any():
+            raise UserError(
+                f"orthomosaic: {self.labels}: no pixel is labelled (every value means ignore "
+                "or no data); the survey needs labels to train on"
             )
-        if self.test_image:
-            test, _ = self._read_pair(self.test_image, self.test_labels, lut, scaling)
-        for kind, other in (("calibration", calibration), ("test", test)):
-            if other is not None and other.bands != survey.bands:
-                raise UserError(
-                    f"orthomosaic: {kind} image has {other.bands} bands, survey {survey.bands}; expected the same"
+        maps: dict[str, MapData | None] = {"calibration": None, "test": None}
+        for kind in maps:
+            expected = getattr(info, kind)
+            if expected is not None:
+                maps[kind], _ = self._read_pair(
+                    kind,
+                    getattr(self, f"{kind}_image"),
+                    getattr(self, f"{kind}_labels"),
+                    lut,
+                    scaling,
+                    expected,
                 )
         return World(
             survey=survey,
-            class_names=class_names,
+            class_names=info.class_names,
             ignore_index=IGNORE,
-            calibration=calibration,
-            test=test,
+            calibration=maps["calibration"],
+            test=maps["test"],
             band_names=self._band_names(survey.bands),
             name=self.name or Path(self.image).stem,
+        )
+
+
+def _check_same_size(
+    image_path: str, image_shape: tuple[int, ...], labels_path: str, labels_shape: tuple[int, ...]
+) -> None:
+    if tuple(labels_shape[:2]) != tuple(image_shape[:2]):
+        raise UserError(
+            f"orthomosaic: image {image_path} is {image_shape[0]} x {image_shape[1]} px but labels "
+            f"{labels_path} are {labels_shape[0]} x {labels_shape[1]} px; expected the same size"
         )

@@ -4,6 +4,12 @@ Formats: TIFF / GeoTIFF through ``tifffile`` (any band count, band axis first
 or last), PNG and JPEG through OpenCV (whose BGR order is turned into RGB).
 Arrays come back as stored, ``(H, W)`` or ``(H, W, C)``, dtype unchanged.
 
+``raster_header`` tells the shape and dtype ``read_raster`` will return without
+reading pixels: the TIFF's first series from its tags, a PNG's IHDR (and
+whether a tRNS chunk adds alpha, as OpenCV does), a JPEG's SOF marker. Files
+whose content the header parser does not know (a BMP renamed .png, a 12-bit
+JPEG) are decoded whole, so the answer is always OpenCV's own.
+
 Scaling (``normalise``):
 
 * ``dtype``: integers are divided by their type's maximum (255 for uint8,
@@ -19,6 +25,8 @@ calibration map, so a brighter or darker epoch stays brighter or darker.
 
 from __future__ import annotations
 
+import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -46,8 +54,20 @@ def check_file(path: str | Path, what: str) -> Path:
     return p
 
 
-def read_raster(path: str | Path, what: str) -> np.ndarray:
-    """The raster at ``path`` as ``(H, W)`` or ``(H, W, C)``; ``what`` names it in errors."""
+@dataclass(frozen=True)
+class RasterHeader:
+    """What ``read_raster`` will return, known from the file's header alone."""
+
+    shape: tuple[int, ...]  # (H, W) or (H, W, C), as read_raster returns it
+    dtype: np.dtype
+
+    @property
+    def bands(self) -> int:
+        """Band count once ``as_bands`` has made the raster ``(H, W, C)``."""
+        return 1 if len(self.shape) == 2 else self.shape[2]
+
+
+def _reader(path: str | Path, what: str) -> tuple[Path, str]:
     p = check_file(path, what)
     reader = READERS.get(p.suffix.lower())
     if reader is None:
@@ -56,7 +76,70 @@ def read_raster(path: str | Path, what: str) -> np.ndarray:
             f"{what}: {p} has an unreadable format ({found}); expected one of "
             + ", ".join(sorted(READERS))
         )
+    return p, reader
+
+
+def read_raster(path: str | Path, what: str) -> np.ndarray:
+    """The raster at ``path`` as ``(H, W)`` or ``(H, W, C)``; ``what`` names it in errors."""
+    p, reader = _reader(path, what)
     return _read_tiff(p, what) if reader == "tiff" else _read_opencv(p, what)
+
+
+def raster_header(path: str | Path, what: str) -> RasterHeader:
+    """Shape and dtype of the raster at ``path`` as ``read_raster`` would return
+    them, from the header only (see the module docstring); the same errors for
+    missing files, unknown suffixes and unreadable headers."""
+    p, reader = _reader(path, what)
+    if reader == "tiff":
+        return _tiff_header(p, what)
+    with p.open("rb") as f:
+        head = f.read(8)
+        f.seek(0)
+        kind = "PNG" if head == _PNG_SIGNATURE else "JPEG" if head[:2] == b"\xff\xd8" else None
+        try:
+            header = {"PNG": _png_header, "JPEG": _jpeg_header}[kind](f) if kind else None
+        except struct.error:  # the file ends inside its header
+            raise UserError(f"{what}: {p} is cut short: its {kind} header is incomplete") from None
+    if header is None:  # content the parsers do not know: let OpenCV decide
+        data = _read_opencv(p, what)
+        return RasterHeader(tuple(data.shape), data.dtype)
+    _check_opencv_size(p, what, header.shape)
+    return header
+
+
+def _tiff_layout(
+    shape: tuple[int, ...], axes: str, p: Path, what: str
+) -> tuple[list[int], list[int]]:
+    """Which axes of a TIFF series stay (axes of length 1 go, Y and X stay) and
+    their order as ``(H, W)`` or ``(H, W, C)``: at most one band axis, moved last."""
+    if "Y" not in axes or "X" not in axes:
+        raise UserError(f"{what}: {p} has axes {axes!r}; expected an image with Y and X axes")
+    keep = [i for i, a in enumerate(axes) if a in "YX" or shape[i] > 1]
+    kept = "".join(axes[i] for i in keep)
+    extra = [a for a in kept if a not in "YX"]
+    if len(extra) > 1 or (extra and extra[0] not in _BAND_AXES):
+        raise UserError(
+            f"{what}: {p} has axes {kept!r} with shape {tuple(shape[i] for i in keep)}; "
+            "expected Y, X and at most one band axis"
+        )
+    order = [kept.index("Y"), kept.index("X")] + ([kept.index(extra[0])] if extra else [])
+    return keep, order
+
+
+def _tiff_header(p: Path, what: str) -> RasterHeader:
+    import tifffile
+
+    try:
+        with tifffile.TiffFile(p) as tif:
+            series = tif.series[0]
+            shape, axes, dtype = tuple(int(n) for n in series.shape), series.axes, series.dtype
+    except Exception as exc:  # tifffile raises many types for broken files
+        raise UserError(f"{what}: cannot read {p} as TIFF ({type(exc).__name__}: {exc})") from exc
+    if dtype is None:
+        raise UserError(f"{what}: cannot read {p} as TIFF (its samples have no numpy type)")
+    keep, order = _tiff_layout(shape, axes, p, what)
+    kept = [shape[i] for i in keep]
+    return RasterHeader(tuple(kept[i] for i in order), np.dtype(dtype))
 
 
 def _read_tiff(p: Path, what: str) -> np.ndarray:
@@ -68,23 +151,119 @@ def _read_tiff(p: Path, what: str) -> np.ndarray:
             axes, data = series.axes, series.asarray()
     except Exception as exc:  # tifffile raises many types for broken files
         raise UserError(f"{what}: cannot read {p} as TIFF ({type(exc).__name__}: {exc})") from exc
-    if "Y" not in axes or "X" not in axes:
-        raise UserError(f"{what}: {p} has axes {axes!r}; expected an image with Y and X axes")
-    # Drop axes of length 1, then allow at most one band axis, moved last.
-    keep = [i for i, a in enumerate(axes) if a in "YX" or data.shape[i] > 1]
+    keep, order = _tiff_layout(data.shape, axes, p, what)
     data = data.reshape([data.shape[i] for i in keep])
-    axes = "".join(axes[i] for i in keep)
-    extra = [a for a in axes if a not in "YX"]
-    if len(extra) > 1 or (extra and extra[0] not in _BAND_AXES):
-        raise UserError(
-            f"{what}: {p} has axes {axes!r} with shape {data.shape}; expected Y, X and at most one band axis"
-        )
-    order = [axes.index("Y"), axes.index("X")] + ([axes.index(extra[0])] if extra else [])
     return np.ascontiguousarray(np.transpose(data, order))
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: Colour type -> channels as OpenCV's IMREAD_UNCHANGED returns them:
+#: grey, RGB, palette (expanded to RGB), grey + alpha (to RGBA), RGBA.
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 4, 6: 4}
+
+
+def _png_header(f) -> RasterHeader | None:
+    """IHDR of a PNG, and a tRNS chunk before the image data: OpenCV adds an
+    alpha channel for it to RGB and palette images (not to grey ones)."""
+    f.seek(8)
+    length, kind = struct.unpack(">I4s", f.read(8))
+    if kind != b"IHDR" or length != 13:
+        return None
+    width, height, depth, colour, *_ = struct.unpack(">IIBBBBB", f.read(13))
+    if colour not in _PNG_CHANNELS or depth not in (1, 2, 4, 8, 16) or not width or not height:
+        return None
+    f.seek(4, 1)  # IHDR's CRC
+    transparent = False
+    while colour in (2, 3):
+        head = f.read(8)
+        if len(head) < 8:
+            return None  # truncated before the image data: OpenCV decides
+        length, kind = struct.unpack(">I4s", head)
+        if kind in (b"IDAT", b"IEND"):
+            break
+        if kind == b"tRNS":
+            transparent = True
+            break
+        f.seek(length + 4, 1)
+    channels = 4 if transparent else _PNG_CHANNELS[colour]
+    shape = (height, width) if channels == 1 else (height, width, channels)
+    return RasterHeader(shape, np.dtype(np.uint16 if depth == 16 else np.uint8))
+
+
+#: Start-of-frame markers: baseline, extended, progressive, lossless, ... (not
+#: DHT 0xC4, JPG 0xC8 or DAC 0xCC, which share the range).
+_JPEG_SOF = set(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def _jpeg_header(f) -> RasterHeader | None:
+    """Size and components from a JPEG's SOF segment. OpenCV reads grey JPEGs
+    as one band and colour ones (YCbCr, and CMYK / YCCK converted) as RGB."""
+    f.seek(2)
+    while True:
+        byte = f.read(1)
+        if not byte:
+            return None
+        if byte != b"\xff":
+            return None
+        marker = f.read(1)
+        while marker == b"\xff":  # fill bytes
+            marker = f.read(1)
+        if not marker:
+            return None
+        code = marker[0]
+        if code == 0x01 or 0xD0 <= code <= 0xD7:  # markers without a length
+            continue
+        if code in (0xD9, 0xDA):  # end of image or start of scan before any frame
+            return None
+        raw = f.read(2)
+        if len(raw) < 2:
+            return None
+        (length,) = struct.unpack(">H", raw)
+        if code in _JPEG_SOF:
+            segment = f.read(6)
+            if len(segment) < 6:
+                return None
+            precision, height, width, components = struct.unpack(">BHHB", segment)
+            if precision != 8 or not height or not width or components not in (1, 3, 4):
+                return None  # 12-bit, DNL-sized or unusual: OpenCV decides
+            shape = (height, width) if components == 1 else (height, width, 3)
+            return RasterHeader(shape, np.dtype(np.uint8))
+        f.seek(length - 2, 1)
+
+
+def _opencv_limit(name: str, default: int) -> int:
+    try:
+        return int(os.environ.get(name, default))
+    except ValueError:
+        return default
+
+
+def _check_opencv_size(p: Path, what: str, shape: tuple[int, ...]) -> None:
+    """OpenCV refuses images beyond its size limits (env ``OPENCV_IO_MAX_IMAGE_*``)."""
+    height, width = shape[:2]
+    limits = (
+        ("OPENCV_IO_MAX_IMAGE_WIDTH", 1 << 20, width, "width"),
+        ("OPENCV_IO_MAX_IMAGE_HEIGHT", 1 << 20, height, "height"),
+        ("OPENCV_IO_MAX_IMAGE_PIXELS", 1 << 30, width * height, "pixel count"),
+    )
+    for env, default, value, noun in limits:
+        limit = _opencv_limit(env, default)
+        if value > limit:
+            raise UserError(
+                f"{what}: cannot read {p}: it is {height} x {width} px and its {noun} {value} is over "
+                f"OpenCV's limit {limit} (raise {env}, or store it as TIFF)"
+            )
+
+
 def _read_opencv(p: Path, what: str) -> np.ndarray:
-    data = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    try:
+        data = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # OpenCV 5 raises for images over its size limits
+        reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise UserError(
+            f"{what}: cannot read {p}: OpenCV could not decode it as "
+            f"{p.suffix.lower()[1:].upper()} ({reason})"
+        ) from exc
     if data is None:
         raise UserError(
             f"{what}: cannot read {p}: OpenCV could not decode it as {p.suffix.lower()[1:].upper()}"
@@ -105,13 +284,20 @@ def select_bands(image: np.ndarray, bands: list[int] | None, where: str) -> np.n
     """The 1-based ``bands`` of ``image`` ``(H, W, C)``, in that order (all if ``None``)."""
     if bands is None:
         return image
-    n = image.shape[2]
+    check_band_choice(image.shape[2], bands, where)
+    return image[..., [b - 1 for b in bands]]
+
+
+def check_band_choice(n: int, bands: list[int] | None, where: str) -> int:
+    """Raise if a 1-based band in ``bands`` is not among ``n``; the count kept."""
+    if bands is None:
+        return n
     bad = [b for b in bands if not 1 <= b <= n]
     if bad:
         raise UserError(
             f"{where}: bands {bad} do not exist; the image has {n} band{'s' if n != 1 else ''} (1..{n})"
         )
-    return image[..., [b - 1 for b in bands]]
+    return len(bands)
 
 
 def check_bands(
@@ -155,6 +341,14 @@ class Scaling:
         if valid is not None:
             out[~valid] = 0.0
         return out
+
+
+def check_scaling_params(mode: str, where: str, max_value: float | None = None) -> None:
+    """The errors of ``fit_scaling`` that its parameters alone decide."""
+    if mode not in ("dtype", "percentile", "fixed"):
+        raise UserError(f"{where}: normalise must be dtype, percentile or fixed, got {mode!r}")
+    if mode == "fixed" and (max_value is None or not max_value > 0):
+        raise UserError(f"{where}: normalise 'fixed' needs max_value > 0, got {max_value}")
 
 
 def fit_scaling(

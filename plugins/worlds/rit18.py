@@ -11,6 +11,10 @@ One of the two flights is the survey and the other the calibration map.
 * Pixels outside the mask (band 7 == 0) get the ignore label. Label 0
   "other class / image border" *inside* the mask stays a class: it is the
   paper's "other"; a merge table can send it to ``null`` (ignore) instead.
+* ``describe`` (and the start of ``load``) reads only the variables'
+  headers: both flights' shapes and the labels' type are checked before any
+  band is read or scaled. The two flights differ in size (train 9393 x 5642,
+  val 8833 x 6918); the calibration flight is kept at its own size.
 * Bands are named after the Tetracam Micro-MCA6 centres given in the paper:
   1 blue (490 nm), 2 green (550), 3 red (680), 4 red edge (720), 5 NIR
   (800), 6 NIR (900).
@@ -25,9 +29,16 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from novelmap.errors import UserError
-from novelmap.interfaces import MapData, World, WorldSource
+from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
 from novelmap_worlds.classes import IGNORE, check_label_values, merge_lookup
-from novelmap_worlds.raster import Normalise, Scaling, check_bands, check_file, fit_scaling
+from novelmap_worlds.raster import (
+    Normalise,
+    Scaling,
+    check_bands,
+    check_file,
+    check_scaling_params,
+    fit_scaling,
+)
 
 CLASSES: tuple[str, ...] = (
     "other",
@@ -113,14 +124,19 @@ class Rit18Params(BaseModel):
     @field_validator("bands")
     @classmethod
     def _bands_in_range(cls, bands: list[int]) -> list[int]:
-        bad = [b for b in bands if not 1 <= b <= len(BAND_NAMES)]
-        if bad:
-            raise ValueError(
-                f"bands {bad} do not exist; RIT-18 has spectral bands 1..{len(BAND_NAMES)}"
-            )
-        if len(set(bands)) != len(bands):
-            raise ValueError(f"bands {bands} repeat a band")
-        return bands
+        return check_band_numbers(bands)
+
+
+def check_band_numbers(bands: list[int]) -> list[int]:
+    """``bands`` if each is a spectral band (1..6) and none repeats, else ``ValueError``."""
+    bad = [b for b in bands if not 1 <= b <= len(BAND_NAMES)]
+    if bad:
+        raise ValueError(
+            f"bands {bad} do not exist; RIT-18 has spectral bands 1..{len(BAND_NAMES)}"
+        )
+    if len(set(bands)) != len(bands):
+        raise ValueError(f"bands {bands} repeat a band")
+    return bands
 
 
 def _is_hdf5(path: Path) -> bool:
@@ -167,6 +183,52 @@ def _read_v73(path: Path, names: list[str]) -> dict[str, np.ndarray]:
         ) from exc
 
 
+#: MATLAB classes as ``scipy.io.whosmat`` names them -> the dtype ``loadmat`` returns.
+_MATLAB_DTYPES = {
+    "double": "float64",
+    "single": "float32",
+    "logical": "bool",
+    **{t: t for t in ("int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64")},
+}
+
+
+def _headers_v5(path: Path, names: list[str]) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Shapes and dtypes of ``names`` from the variables' headers (``whosmat``
+    reads each header and seeks past the data, compressed or not)."""
+    import scipy.io
+
+    try:
+        found = {
+            name: (tuple(int(n) for n in shape), np.dtype(_MATLAB_DTYPES.get(kind, "object")))
+            for name, shape, kind in scipy.io.whosmat(str(path))
+        }
+    except Exception as exc:
+        raise UserError(
+            f"rit18: cannot read {path} as a MATLAB file ({type(exc).__name__}: {exc})"
+        ) from exc
+    _check_variables(path, names, set(found))
+    return {name: found[name] for name in names}
+
+
+def _headers_v73(path: Path, names: list[str]) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Shapes (MATLAB's axis order) and dtypes of the HDF5 datasets ``names``."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            found = {k for k in f if isinstance(f[k], h5py.Dataset)}
+            _check_variables(path, names, found)
+            return {
+                name: (tuple(int(n) for n in f[name].shape[::-1]), f[name].dtype) for name in names
+            }
+    except UserError:
+        raise
+    except Exception as exc:
+        raise UserError(
+            f"rit18: cannot read {path} as a MATLAB v7.3 (HDF5) file ({type(exc).__name__}: {exc})"
+        ) from exc
+
+
 def _check_variables(path: Path, names: list[str], found: set[str]) -> None:
     missing = [n for n in names if n not in found]
     if missing:
@@ -176,23 +238,43 @@ def _check_variables(path: Path, names: list[str], found: set[str]) -> None:
         )
 
 
+def _check_flight(
+    path: Path,
+    names: list[str],
+    data_shape: tuple[int, ...],
+    labels_shape: tuple[int, ...],
+    labels_dtype: np.dtype,
+) -> None:
+    if len(data_shape) != 3 or data_shape[0] != N_BANDS:
+        raise UserError(
+            f"rit18: {path} variable {names[0]} has shape {data_shape}; expected ({N_BANDS}, height, width)"
+        )
+    if labels_shape != data_shape[1:]:
+        raise UserError(
+            f"rit18: {path} variable {names[1]} has shape {labels_shape}; expected {data_shape[1:]} like {names[0]}"
+        )
+    if not np.issubdtype(labels_dtype, np.integer):
+        raise UserError(
+            f"rit18: {path} variable {names[1]} is {labels_dtype}; expected integer class ids"
+        )
+
+
+def flight_header(path: Path, flight: str) -> tuple[int, int]:
+    """``(height, width)`` of ``flight`` from the file's variable headers, its
+    variables' shapes and label dtype checked as ``read_flight`` checks them."""
+    names = [f"{flight}_data", f"{flight}_labels"]
+    headers = _headers_v73(path, names) if _is_hdf5(path) else _headers_v5(path, names)
+    (data_shape, _), (labels_shape, labels_dtype) = headers[names[0]], headers[names[1]]
+    _check_flight(path, names, data_shape, labels_shape, labels_dtype)
+    return data_shape[1], data_shape[2]
+
+
 def read_flight(path: Path, flight: str) -> tuple[np.ndarray, np.ndarray]:
     """``(data (7, H, W), labels (H, W))`` of ``flight`` ("train" or "val"), shapes checked."""
     names = [f"{flight}_data", f"{flight}_labels"]
     arrays = _read_v73(path, names) if _is_hdf5(path) else _read_v5(path, names)
     data, labels = arrays[names[0]], arrays[names[1]]
-    if data.ndim != 3 or data.shape[0] != N_BANDS:
-        raise UserError(
-            f"rit18: {path} variable {names[0]} has shape {data.shape}; expected ({N_BANDS}, height, width)"
-        )
-    if labels.shape != data.shape[1:]:
-        raise UserError(
-            f"rit18: {path} variable {names[1]} has shape {labels.shape}; expected {data.shape[1:]} like {names[0]}"
-        )
-    if not np.issubdtype(labels.dtype, np.integer):
-        raise UserError(
-            f"rit18: {path} variable {names[1]} is {labels.dtype}; expected integer class ids"
-        )
+    _check_flight(path, names, data.shape, labels.shape, labels.dtype)
     return data, labels
 
 
@@ -228,18 +310,51 @@ class Rit18World(WorldSource):
             return PRESETS[self.merge]
         return self.merge
 
-    def load(self) -> World:
-        lut, class_names = merge_lookup(CLASSES, self._merge_table(), "rit18")
-        path = check_file(self.path, "rit18")
+    def _bands(self) -> list[int]:
         bands = list(self.bands or range(1, len(BAND_NAMES) + 1))
-        flights = [self.survey] + (
-            [{"train": "val", "val": "train"}[self.survey]] if self.calibration else []
-        )
+        try:
+            return check_band_numbers(bands)
+        except ValueError as exc:
+            raise UserError(f"rit18: {exc}") from None
+
+    def _flights(self) -> list[str]:
+        other = {"train": "val", "val": "train"}
+        if self.survey not in other:
+            raise UserError(f"rit18: survey must be 'train' or 'val', got {self.survey!r}")
+        return [self.survey] + ([other[self.survey]] if self.calibration else [])
+
+    def _inspect(self) -> tuple[WorldInfo, np.ndarray, Path, list[int], list[str]]:
+        """Everything ``load`` would reject that the parameters and the .mat
+        file's variable headers decide, before any pixel is read."""
+        lut, class_names = merge_lookup(CLASSES, self._merge_table(), "rit18")
+        bands = self._bands()
+        flights = self._flights()
+        check_scaling_params(self.normalise, "rit18", self.max_value)
+        path = check_file(self.path, "rit18")
+        # Both flights' headers first: a bad calibration flight is reported
+        # before the survey is read or scaled. Sizes may differ (RIT-18's do).
+        maps = [MapInfo(*flight_header(path, flight), len(bands)) for flight in flights]
+        info = WorldInfo(maps[0], class_names, maps[1] if len(maps) > 1 else None)
+        return info, lut, path, bands, flights
+
+    def describe(self) -> WorldInfo:
+        """Sizes from the variables' headers (``whosmat`` for v5, dataset shapes
+        for v7.3); no data is read. Label values and empty bands are left to ``load``."""
+        return self._inspect()[0]
+
+    def load(self) -> World:
+        info, lut, path, bands, flights = self._inspect()
+        expected = [info.survey, info.calibration]
         maps: list[MapData] = []
         scaling: Scaling | None = None
-        for flight in flights:
+        for flight, want in zip(flights, expected, strict=False):
             where = f"rit18: {path} {flight}_data"
             data, labels = read_flight(path, flight)
+            if data.shape[1:] != want.shape:
+                raise UserError(
+                    f"{where} has shape {data.shape} but its header said ({N_BANDS}, {want.height}, "
+                    f"{want.width}); the file may be damaged or have changed"
+                )
             check_label_values(
                 labels, len(CLASSES), f"rit18: {path} {flight}_labels", ignore_values=()
             )
@@ -252,12 +367,13 @@ class Rit18World(WorldSource):
                 scaling = fit_scaling(
                     image, self.normalise, where, self.percentile, self.max_value, valid
                 )
+            # Both flights keep the same bands, so the survey's divisors fit.
             merged = lut[labels.astype(np.uint8)]
             merged[~valid] = IGNORE
             maps.append(MapData(scaling.apply(image, valid), merged))
         return World(
             survey=maps[0],
-            class_names=class_names,
+            class_names=info.class_names,
             ignore_index=IGNORE,
             calibration=maps[1] if len(maps) > 1 else None,
             band_names=tuple(BAND_NAMES[b - 1] for b in bands),
