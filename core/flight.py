@@ -5,50 +5,100 @@ each observation the planner names the next cell; a move must be to a
 4-neighbour inside the grid and must leave enough energy to get home. The
 mission ends when the planner returns ``None`` at home, or when the energy is
 spent at home. Any broken rule raises ``PlannerError``: a planner bug must not
-silently become a different experiment.
+silently become a different experiment. ``step()`` must return ``None`` or a
+``(row, col)`` sequence of two integers (Python or numpy; not bools, floats or
+strings). An exception a planner raises in ``reset()`` or ``step()`` becomes a
+``PluginError`` chained from it; exceptions raised by ``observe`` (the novelty
+estimator's scoring) pass unchanged, since they are not the planner's.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
 
 from novelmap.errors import PlannerError
 from novelmap.grid import manhattan
 from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
+from novelmap.plugin_checks import guard, short_repr
 
 Observe = Callable[[Cell, int], Observation]
 """Takes the image at a cell, given the energy left, and returns the observation."""
 
+_EXPECTED = "expected a (row, col) cell of two integers or None"
 
-def fly_mission(planner: Planner, spec: MissionSpec, observe: Observe) -> list[Cell]:
-    """Run ``planner`` for one mission and return the flown path (home first and last)."""
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def as_cell(value: Any) -> Cell | None:
+    """The cell a planner's ``step()`` returned, or ``None``; a ``ValueError``
+    naming the rule when it is neither."""
+    if value is None:
+        return None
+    kind = type(value).__name__
+    is_sequence = isinstance(value, Sequence) and not isinstance(value, str | bytes | bytearray)
+    is_vector = isinstance(value, np.ndarray) and value.ndim == 1
+    if not (is_sequence or is_vector):
+        raise ValueError(f"step() returned {short_repr(value)} ({kind}); {_EXPECTED}")
+    if len(value) != 2:
+        raise ValueError(
+            f"step() returned {short_repr(value)} ({kind} of {len(value)} items); {_EXPECTED}"
+        )
+    bad = [v for v in value if not _is_int(v)]
+    if bad:
+        raise ValueError(
+            f"step() returned {short_repr(value)} ({kind} holding {type(bad[0]).__name__}); "
+            f"{_EXPECTED}"
+        )
+    return Cell(int(value[0]), int(value[1]))
+
+
+def fly_mission(
+    planner: Planner, spec: MissionSpec, observe: Observe, name: str | None = None
+) -> list[Cell]:
+    """Run ``planner`` for one mission and return the flown path (home first and last).
+
+    ``name`` labels the planner in errors, e.g. ``"planner plugin 'ipp'
+    (distribution 'novelmap')"`` (``plugin_checks.plugin_label``): it becomes
+    the ``plugin`` of the ``PlannerError``/``PluginError`` raised. Without it,
+    messages start with the planner's class name.
+    """
     rows, cols = spec.grid_shape
     home = Cell(*spec.start)
     if not (0 <= home.row < rows and 0 <= home.col < cols):
+        # The pipeline checks the configured start first; this is the last line of defence.
         raise PlannerError(f"start cell {tuple(home)} is outside the {rows} x {cols} grid")
-    planner.reset(spec)
+    prefix = "" if name else f"{type(planner).__name__} "
+
+    def fault(message: str) -> PlannerError:
+        return PlannerError(prefix + message, plugin=name)
+
+    with guard(name, prefix + "reset()"):
+        planner.reset(spec)
     here, energy = home, spec.energy
     path = [here]
-    name = type(planner).__name__
     while True:
-        nxt = planner.step(observe(here, energy))
+        observation = observe(here, energy)
+        with guard(name, prefix + "step()"):
+            returned = planner.step(observation)
+        try:
+            nxt = as_cell(returned)
+        except ValueError as exc:
+            raise fault(str(exc)) from None
         if nxt is None:
             if here != home:
-                raise PlannerError(
-                    f"{name} ended the mission at {tuple(here)}, not at home {tuple(home)}"
-                )
+                raise fault(f"ended the mission at {tuple(here)}, not at home {tuple(home)}")
             return path
-        nxt = Cell(int(nxt[0]), int(nxt[1]))
         if not (0 <= nxt.row < rows and 0 <= nxt.col < cols):
-            raise PlannerError(f"{name} left the grid: {tuple(here)} -> {tuple(nxt)}")
+            raise fault(f"left the grid: {tuple(here)} -> {tuple(nxt)}")
         if manhattan(here, nxt) != 1:
-            raise PlannerError(
-                f"{name} jumped: {tuple(here)} -> {tuple(nxt)} is not a 4-neighbour move"
-            )
+            raise fault(f"jumped: {tuple(here)} -> {tuple(nxt)} is not a 4-neighbour move")
         if energy < 1 or manhattan(nxt, home) > energy - 1:
-            raise PlannerError(
-                f"{name} moved to {tuple(nxt)} with {energy} moves left: it could not get home"
-            )
+            raise fault(f"moved to {tuple(nxt)} with {energy} moves left: it could not get home")
         here, energy = nxt, energy - 1
         path.append(here)
         if energy == 0:

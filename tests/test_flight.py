@@ -57,3 +57,20 @@ def test_return_leg_is_the_final_approach_home():
     # (1, 2) is 3 away; from there every move gets closer: the leg starts at index 3
     assert return_leg_start(path) == 3
     assert return_leg_start([home]) == 0
+
+
+def test_a_label_names_the_registered_plugin_instead_of_the_class():
+    label = "planner plugin 'scripted' (distribution 'novelmap-tests')"
+    with pytest.raises(PlannerError) as info:
+        fly_mission(Scripted([(1, 3)]), spec(start=(1, 2)), observe, name=label)
+    assert str(info.value) == f"{label}: left the grid: (1, 2) -> (1, 3)"
+    assert info.value.plugin == label
+
+
+def test_a_wrong_return_type_names_the_rule():
+    class Says(Scripted):
+        def step(self, observation):
+            return "north"
+
+    with pytest.raises(PlannerError, match=r"step\(\) returned 'north' \(str\); expected a"):
+        fly_mission(Says([]), spec(), observe)

@@ -4,6 +4,8 @@ determinism, warm start, checkpoints, errors and plugin registration."""
 from __future__ import annotations
 
 import math
+import pickle
+import re
 
 import numpy as np
 import pluggy
@@ -299,18 +301,186 @@ def test_checkpoint_round_trip(tmp_path, textured):
 
 
 def test_checkpoint_errors(tmp_path):
-    with pytest.raises(UserError, match="no checkpoint at"):
+    with pytest.raises(UserError, match="missing.pt: no such checkpoint file"):
         FCNSegmenter().load(str(tmp_path / "missing.pt"))
-    garbage = tmp_path / "garbage.pt"
-    garbage.write_bytes(b"not a checkpoint")
-    with pytest.raises(UserError, match="not a readable torch checkpoint"):
-        FCNSegmenter().load(str(garbage))
-    other = tmp_path / "other.pt"
-    torch.save({"weights": torch.zeros(2)}, other)
-    with pytest.raises(UserError, match="not an FCN segmenter checkpoint"):
-        FCNSegmenter().load(str(other))
     with pytest.raises(RuntimeError, match="not fitted"):
         FCNSegmenter().save(str(tmp_path / "unfitted.pt"))
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    """A real checkpoint's bytes and payload."""
+    images, labels = random_pool(2, 32, 3)
+    path = tmp_path_factory.mktemp("ckpt") / "fcn.pt"
+    quick_fit(images, labels, max_steps=1).save(str(path))
+    return path.read_bytes(), torch.load(path, weights_only=True)
+
+
+class NotATensor:
+    """Pickled into a checkpoint, it makes torch's weights_only reader refuse."""
+
+
+def _torch_file(payload, **kwargs):
+    def write(path, saved):
+        torch.save(payload(saved[1]) if callable(payload) else payload, path, **kwargs)
+
+    return write
+
+
+def _bytes(data):
+    def write(path, saved):
+        path.write_bytes(data(saved[0]) if callable(data) else data)
+
+    return write
+
+
+def _without(key):
+    return lambda p: {k: v for k, v in p.items() if k != key}
+
+
+def _with(**changes):
+    return lambda p: {**p, **changes}
+
+
+def _bad_weight(p):
+    sd = dict(p["state_dict"])
+    first = next(iter(sd))
+    sd[first] = torch.zeros(2, 2)
+    return {**p, "state_dict": sd}
+
+
+def _extra_weight(p):
+    return {**p, "state_dict": {**p["state_dict"], "head.extra": torch.zeros(1)}}
+
+
+def _missing_weight(p):
+    sd = dict(p["state_dict"])
+    sd.pop(next(iter(sd)))
+    return {**p, "state_dict": sd}
+
+
+@pytest.mark.parametrize(
+    ("write", "reason"),
+    [
+        (_bytes(b""), "the file is empty"),
+        (_bytes(b"not a checkpoint"), "not a torch zip archive"),
+        (
+            _bytes(bytes(np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8))),
+            "not a torch zip archive",
+        ),
+        (_bytes(lambda b: b[: len(b) // 2]), "truncated or damaged zip archive"),
+        (_bytes(lambda b: b[:-40]), "truncated or damaged zip archive"),
+        (_bytes(lambda b: b[:10]), "truncated or damaged zip archive"),
+        (_bytes(lambda b: b"PK\x03\x04" + b"\0" * 100), "truncated or damaged zip archive"),
+        (
+            _bytes(pickle.dumps({"format": "novelmap.segmenter.fcn"})),
+            "not a torch zip archive",
+        ),
+        (
+            _torch_file({"weights": torch.zeros(2)}, _use_new_zipfile_serialization=False),
+            "not a torch zip archive",
+        ),
+        (
+            _torch_file({"object": NotATensor()}),
+            "it holds Python objects other than tensors and plain values",
+        ),
+        (_torch_file({"weights": torch.zeros(2)}), "no format 'novelmap.segmenter.fcn' entry"),
+        (_torch_file([torch.zeros(2)]), "it holds a list, not a dict"),
+        (_torch_file(torch.zeros(2)), "it holds a Tensor, not a dict"),
+        (
+            _torch_file({"format": "other.tool"}),
+            "format 'other.tool', expected 'novelmap.segmenter.fcn'",
+        ),
+        (_torch_file(_without("state_dict")), "missing state_dict"),
+        (_torch_file(_without("band_mean")), "missing band_mean"),
+        (_torch_file(_with(in_channels="3")), "in_channels is '3', expected an integer >= 1"),
+        (_torch_file(_with(n_classes=0)), "n_classes is 0, expected an integer >= 1"),
+        (_torch_file(_with(in_channels=4)), "band_mean is not a float tensor of 4 bands"),
+        (_torch_file(_with(params={"width": 0.0625})), "params lack one of width, batch_norm"),
+        (
+            _torch_file(lambda p: {**p, "params": {**p["params"], "upsampling": "nearest"}}),
+            "invalid network parameter upsampling",
+        ),
+        (_torch_file(_with(state_dict=[1, 2])), "state_dict is not a dict"),
+        (_torch_file(_bad_weight), r"weights of another shape: .* is \(2, 2\), the network needs"),
+        (_torch_file(_extra_weight), "weights of another network: 1 unexpected, e.g. head.extra"),
+        (_torch_file(_missing_weight), "weights of another network: 1 missing, e.g. "),
+        (_torch_file(_with(n_classes=5)), "weights of another shape: "),
+    ],
+)
+def test_checkpoint_refusals_are_one_line_in_novelmaps_words(tmp_path, saved, write, reason):
+    path = tmp_path / "bad.pt"
+    write(path, saved)
+    seg = FCNSegmenter(width=0.5)
+    with pytest.raises(UserError) as info:
+        seg.load(str(path))
+    message = str(info.value)
+    assert len(info.value.lines) == 1 and "\n" not in message
+    prefix = f"{path}: not a novelmap fcn checkpoint ("
+    assert message.startswith(prefix) and message.endswith(")"), message
+    assert re.search(reason, message[len(prefix) : -1]), message
+    assert "weights_only" not in message and "torch.load" not in message
+    # Nothing of torch's (its advice included) is chained for --debug to show.
+    exc = info.value
+    assert exc.__cause__ is None and (exc.__context__ is None or exc.__suppress_context__)
+    assert not seg.is_fitted and seg.width == 0.5  # a refused load leaves the instance alone
+
+
+def test_a_directory_is_not_a_checkpoint(tmp_path):
+    with pytest.raises(UserError, match=r"not a novelmap fcn checkpoint \(it is a directory\)"):
+        FCNSegmenter().load(str(tmp_path))
+
+
+def test_another_checkpoint_version_is_named(tmp_path, saved):
+    path = tmp_path / "v2.pt"
+    torch.save({**saved[1], "version": 2}, path)
+    with pytest.raises(UserError, match=r"fcn checkpoint version 2; this novelmap reads version 1"):
+        FCNSegmenter().load(str(path))
+
+
+def test_a_checkpoint_written_by_save_still_loads(tmp_path, saved):
+    path = tmp_path / "ok.pt"
+    path.write_bytes(saved[0])
+    seg = FCNSegmenter(width=0.5).load(str(path))
+    assert seg.is_fitted and seg.width == 0.0625 and seg.in_channels_ == 3
+
+
+# -- held_out -----------------------------------------------------------------
+def test_held_out_is_the_early_stopping_split():
+    images, labels = random_pool(10, 32, 3)
+    seg = FCNSegmenter(**{**QUICK, "val_fraction": 0.3, "epochs": 1})
+    assert seg.held_out() is None  # not fitted
+    seg.fit(images, labels, n_classes=3, ignore_index=IGNORE, seed=0)
+    held = seg.held_out()
+    assert held.dtype == np.int64 and held.ndim == 1 and len(held) == 3
+    np.testing.assert_array_equal(held, seg.val_indices_)
+    assert len(set(held.tolist())) == 3 and held.min() >= 0 and held.max() < 10
+    held[0] = 99  # a copy: the model's split is not changed through it
+    assert 99 not in seg.val_indices_
+    # Another seed, another split; the same seed, the same split.
+    other = FCNSegmenter(**{**QUICK, "val_fraction": 0.3, "epochs": 1})
+    other.fit(images, labels, n_classes=3, ignore_index=IGNORE, seed=0)
+    np.testing.assert_array_equal(other.held_out(), seg.val_indices_)
+
+
+def test_held_out_is_none_without_a_split(tmp_path):
+    images, labels = random_pool(4, 32, 3)
+    seg = quick_fit(images, labels)  # val_fraction 0
+    assert seg.held_out() is None
+    small = quick_fit(images[:1], labels[:1], val_fraction=0.5)  # one cell: all of it trains
+    assert small.held_out() is None
+    split = quick_fit(images, labels, val_fraction=0.5)
+    assert split.held_out() is not None
+    split.save(str(tmp_path / "m.pt"))
+    assert split.load(str(tmp_path / "m.pt")).held_out() is None  # a checkpoint has no split
+
+
+@pytest.mark.parametrize("unlabelled", [0, 1])
+def test_held_out_is_none_when_the_split_was_dropped(unlabelled):
+    images, labels = random_pool(2, 32, 3)
+    labels[unlabelled] = IGNORE
+    seg = quick_fit(images, labels, val_fraction=0.5, epochs=1)
+    assert seg.held_out() is None
 
 
 # -- errors -------------------------------------------------------------------

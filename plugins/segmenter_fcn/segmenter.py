@@ -28,10 +28,13 @@ from __future__ import annotations
 import math
 import os
 import pickle
+import warnings
+import zipfile
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from pydantic import ValidationError
 
 from novelmap.errors import UserError
 from novelmap.interfaces import EpochCallback, Segmenter
@@ -398,40 +401,197 @@ class FCNSegmenter(Segmenter):
         The network's shape parameters (``width``, ``batch_norm``, ``dropout``,
         ``upsampling``) are taken from the checkpoint; training and runtime
         parameters stay as this instance has them, so a loaded model can be
-        fine-tuned with ``warm_start=True``.
+        fine-tuned with ``warm_start=True``. The file is read with
+        ``weights_only=True``; anything that is not a checkpoint ``save`` wrote
+        (empty, truncated, another format, pickled objects, another dict
+        layout, weights of other shapes) is a one-line ``UserError``
+        ``"<path>: not a novelmap fcn checkpoint (<reason>)"``, and this
+        instance is left as it was. ``held_out()`` is ``None`` after a load:
+        the checkpoint does not record the split.
         """
         path = os.fspath(path)
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise UserError(f"FCNSegmenter.load: no checkpoint at {path}") from None
-        except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as exc:
-            raise UserError(
-                f"FCNSegmenter.load: {path} is not a readable torch checkpoint ({exc})"
-            ) from None
-        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            raise UserError(f"FCNSegmenter.load: {path} is not an FCN segmenter checkpoint")
-        if payload.get("version") != CHECKPOINT_VERSION:
-            raise UserError(
-                f"FCNSegmenter.load: {path} has checkpoint version {payload.get('version')}, "
-                f"expected {CHECKPOINT_VERSION}"
-            )
-        for name in ARCHITECTURE_PARAMS:
-            setattr(self, name, payload["params"][name])
-        net = empty_fcn8s(payload["in_channels"], payload["n_classes"], **self._architecture())
-        try:
-            net.load_state_dict(payload["state_dict"])
-        except RuntimeError as exc:
-            raise UserError(
-                f"FCNSegmenter.load: {path} holds weights that do not fit ({exc})"
-            ) from None
+        payload = _read_checkpoint(path)
+        fields = _checkpoint_fields(payload, path)
+        arch = fields["architecture"]
+        net = empty_fcn8s(fields["in_channels"], fields["n_classes"], **arch)
+        problem = _state_dict_mismatch(net.state_dict(), payload["state_dict"])
+        if problem is None:
+            try:
+                net.load_state_dict(payload["state_dict"])
+            except (RuntimeError, TypeError, ValueError) as exc:
+                problem = f"weights do not fit the network: {type(exc).__name__}"
+        if problem is not None:
+            raise _not_a_checkpoint(path, problem)
         net.eval()
+        for name, value in arch.items():
+            setattr(self, name, value)
         self.network_ = net
-        self.in_channels_ = payload["in_channels"]
-        self.n_classes_ = payload["n_classes"]
-        self.ignore_index_ = payload["ignore_index"]
-        self.band_mean_ = payload["band_mean"].numpy()
-        self.band_std_ = payload["band_std"].numpy()
-        self.history_ = payload["history"]
-        self.best_epoch_ = payload["best_epoch"]
+        self.in_channels_ = fields["in_channels"]
+        self.n_classes_ = fields["n_classes"]
+        self.ignore_index_ = fields["ignore_index"]
+        self.band_mean_ = fields["band_mean"]
+        self.band_std_ = fields["band_std"]
+        self.history_ = fields["history"]
+        self.best_epoch_ = fields["best_epoch"]
+        self.val_indices_ = None  # the checkpoint does not record the split
         return self
+
+    def held_out(self) -> np.ndarray | None:
+        """The pool indices the last ``fit`` held out for early stopping, as an
+        int64 array (a copy), or ``None`` when the model is not fitted, was
+        loaded from a checkpoint, or the split was empty (``val_fraction`` 0,
+        or too few labelled cells)."""
+        indices = getattr(self, "val_indices_", None)
+        if not self.is_fitted or indices is None or len(indices) == 0:
+            return None
+        return np.array(indices, dtype=np.int64)
+
+
+# -- checkpoint reading ---------------------------------------------------------
+#: Every key ``save`` writes and ``load`` needs.
+_CHECKPOINT_KEYS = (
+    "format",
+    "version",
+    "params",
+    "in_channels",
+    "n_classes",
+    "ignore_index",
+    "band_mean",
+    "band_std",
+    "history",
+    "best_epoch",
+    "state_dict",
+)
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def _not_a_checkpoint(path: str, reason: str) -> UserError:
+    return UserError(f"{path}: not a novelmap fcn checkpoint ({reason})")
+
+
+def _read_checkpoint(path: str) -> object:
+    """``torch.load(path, weights_only=True)``, every refusal in novelmap's words.
+
+    ``save`` always writes torch's zip format, so anything else is refused
+    before torch reads it; torch's own messages (and its advice to switch
+    ``weights_only`` off) are never passed on.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such checkpoint file") from None
+    except IsADirectoryError:
+        raise _not_a_checkpoint(path, "it is a directory") from None
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the checkpoint ({exc.strerror})") from None
+    if not head:
+        raise _not_a_checkpoint(path, "the file is empty")
+    if head != _ZIP_MAGIC:
+        raise _not_a_checkpoint(path, "not a torch zip archive")
+    if not zipfile.is_zipfile(path):
+        raise _not_a_checkpoint(path, "truncated or damaged zip archive")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's notes on pickle protocols
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        reason = "it holds Python objects other than tensors and plain values"
+    except RuntimeError:
+        reason = "a zip archive torch cannot read as a checkpoint"
+    except (EOFError, zipfile.BadZipFile):
+        reason = "truncated or damaged zip archive"
+    except OSError as exc:
+        reason = f"cannot read it: {exc.strerror or type(exc).__name__}"
+    except Exception as exc:  # whatever else torch's reader trips over
+        reason = f"torch cannot read it ({type(exc).__name__})"
+    raise _not_a_checkpoint(path, reason)
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _checkpoint_fields(payload: object, path: str) -> dict:
+    """The checked contents of a loaded payload; a ``UserError`` naming the first problem."""
+    if not isinstance(payload, dict):
+        raise _not_a_checkpoint(path, f"it holds a {type(payload).__name__}, not a dict")
+    if payload.get("format") != CHECKPOINT_FORMAT:
+        found = payload.get("format")
+        reason = (
+            f"format {found!r}, expected {CHECKPOINT_FORMAT!r}"
+            if isinstance(found, str)
+            else f"no format {CHECKPOINT_FORMAT!r} entry"
+        )
+        raise _not_a_checkpoint(path, reason)
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise UserError(
+            f"{path}: novelmap fcn checkpoint version {payload.get('version')!r}; "
+            f"this novelmap reads version {CHECKPOINT_VERSION}"
+        )
+    missing = [key for key in _CHECKPOINT_KEYS if key not in payload]
+    if missing:
+        raise _not_a_checkpoint(path, f"missing {', '.join(missing)}")
+    for key in ("in_channels", "n_classes"):
+        if not _is_int(payload[key]) or payload[key] < 1:
+            raise _not_a_checkpoint(path, f"{key} is {payload[key]!r}, expected an integer >= 1")
+    if not _is_int(payload["ignore_index"]):
+        raise _not_a_checkpoint(path, f"ignore_index is {payload['ignore_index']!r}")
+    params = payload["params"]
+    if not isinstance(params, dict) or any(k not in params for k in ARCHITECTURE_PARAMS):
+        raise _not_a_checkpoint(path, f"params lack one of {', '.join(ARCHITECTURE_PARAMS)}")
+    arch = {name: params[name] for name in ARCHITECTURE_PARAMS}
+    try:
+        arch = FCNParams(**arch).model_dump(include=set(ARCHITECTURE_PARAMS))
+    except ValidationError as exc:
+        bad = ".".join(map(str, exc.errors()[0]["loc"]))
+        raise _not_a_checkpoint(path, f"invalid network parameter {bad}") from None
+    stats = {}
+    for key in ("band_mean", "band_std"):
+        value = payload[key]
+        if (
+            not isinstance(value, torch.Tensor)
+            or not value.is_floating_point()
+            or tuple(value.shape) != (payload["in_channels"],)
+        ):
+            raise _not_a_checkpoint(
+                path, f"{key} is not a float tensor of {payload['in_channels']} bands"
+            )
+        stats[key] = value.to(torch.float32).numpy()
+    if not isinstance(payload["state_dict"], dict):
+        raise _not_a_checkpoint(path, "state_dict is not a dict")
+    history, best = payload["history"], payload["best_epoch"]
+    if not isinstance(history, list) or not (best is None or _is_int(best)):
+        raise _not_a_checkpoint(path, "history or best_epoch of another layout")
+    return {
+        "architecture": arch,
+        "in_channels": payload["in_channels"],
+        "n_classes": payload["n_classes"],
+        "ignore_index": payload["ignore_index"],
+        "history": history,
+        "best_epoch": best,
+        **stats,
+    }
+
+
+def _state_dict_mismatch(expected: dict, found: dict) -> str | None:
+    """What keeps ``found`` from loading into a network with ``expected``, in one line."""
+    missing = [k for k in expected if k not in found]
+    unexpected = [k for k in found if k not in expected]
+    if missing or unexpected:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing, e.g. {missing[0]}")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected, e.g. {unexpected[0]}")
+        return f"weights of another network: {'; '.join(parts)}"
+    for key, want in expected.items():
+        got = found[key]
+        if not isinstance(got, torch.Tensor):
+            return f"weights of another network: {key} is a {type(got).__name__}"
+        if tuple(got.shape) != tuple(want.shape):
+            return (
+                f"weights of another shape: {key} is {tuple(got.shape)}, "
+                f"the network needs {tuple(want.shape)}"
+            )
+    return None
