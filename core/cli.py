@@ -1,8 +1,18 @@
 """The ``novelmap`` command: argument parsing and exit codes, calling the library.
 
-Exit codes: 0 success, 2 user error (one line per problem on stderr, no
-traceback), 1 internal error (a bug: the traceback is shown), 3 a matrix
-finished but some of its runs failed (listed at the end), 130 interrupted.
+Exit codes:
+
+* 0: success.
+* 2: user error (config, files, names, a damaged run directory): one line per
+  problem on stderr, no traceback.
+* 3: a plugin broke its interface's contract (``PluginError``): one line naming
+  the plugin and its distribution, plus where the traceback was logged if it
+  was; or a matrix finished but some of its runs failed (listed at the end).
+* 1: internal error, a bug in novelmap: the traceback is shown.
+* 130: interrupted.
+
+``novelmap --debug COMMAND ...`` also prints the traceback of user and plugin
+errors. ``python -m novelmap`` is the same command.
 """
 
 from __future__ import annotations
@@ -14,7 +24,7 @@ import traceback
 from collections.abc import Sequence
 
 import novelmap
-from novelmap.errors import UserError
+from novelmap.errors import PluginError, UserError
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -49,11 +59,20 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from novelmap.config import load_config
+    from novelmap.preflight import preflight
+    from novelmap.registry import get_registry
+    from novelmap.results import RunStore
 
-    cfg = load_config(args.config, args.overrides)
+    registry = get_registry()
+    cfg = load_config(args.config, args.overrides, registry)
+    if not cfg.output.dir.strip():
+        raise UserError("output.dir: empty; expected the path of a run directory")
+    plan = preflight(cfg, registry)
+    RunStore(cfg.output.dir).check_claimable()
     print(
-        f"{args.config}: valid ({cfg.world.name} world, {cfg.segmenter.name} segmenter, "
-        f"{cfg.novelty.name} novelty, {cfg.planner.name} planner, {cfg.missions.count} missions)"
+        f"{args.config}: valid ({cfg.world.name} world of {plan.grid.cols} x {plan.grid.rows} "
+        f"cells, {cfg.segmenter.name} segmenter, {cfg.novelty.name} novelty, "
+        f"{cfg.planner.name} planner, {cfg.missions.count} missions)"
     )
     if args.show:
         import yaml
@@ -77,19 +96,33 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
+def _size(m) -> str:
+    return f"{m.width} x {m.height} px"
+
+
 def cmd_world(args: argparse.Namespace) -> int:
     from novelmap.config import load_config
+    from novelmap.preflight import preflight
     from novelmap.registry import get_registry
-    from novelmap.world_render import render_world_png
 
-    cfg = load_config(args.config, args.overrides)
-    world = get_registry().build("world", cfg.world.name, cfg.world.params).load()
-    h, w = world.survey.shape
+    registry = get_registry()
+    cfg = load_config(args.config, args.overrides, registry)
+    plan = preflight(cfg, registry)  # metadata only: nothing is painted or read whole
+    info = plan.info
+    maps = f"survey {_size(info.survey)} ({plan.grid.cols} x {plan.grid.rows} cells)"
+    for kind, grid in (("calibration", plan.calibration_grid), ("test", plan.test_grid)):
+        m = getattr(info, kind)
+        maps += f"; {kind} map: " + (
+            "none" if m is None else f"{_size(m)} ({grid.cols} x {grid.rows} cells)"
+        )
     print(
-        f"{cfg.world.name}: {h} x {w} px, {world.survey.bands} bands, classes "
-        f"{', '.join(world.class_names)}; calibration map: {'yes' if world.calibration else 'no'}"
+        f"{cfg.world.name}: {maps}; {info.survey.bands} bands; classes "
+        f"{', '.join(info.class_names)}"
     )
     if args.png:
+        from novelmap.world_render import render_world_png
+
+        world = plan.source.load()
         render_world_png(world, args.png, cell_size=cfg.missions.cell_size)
         print(f"wrote {args.png}")
     return 0
@@ -133,6 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="novelmap", description="Novelty-driven data collection with drones."
     )
     parser.add_argument("--version", action="version", version=f"novelmap {novelmap.__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="print the traceback of user and plugin errors too (give it before the command)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("run", help="run a pipeline (resumes an interrupted run of the same config)")
@@ -191,19 +229,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = getattr(args, "debug", False)
     try:
         return args.func(args)
     except UserError as exc:
+        if debug:
+            traceback.print_exc()
         for line in exc.lines:
             print(f"novelmap: error: {line}", file=sys.stderr)
         return UserError.exit_code
+    except PluginError as exc:
+        # A plugin's fault, not novelmap's: one line naming the plugin, never "a bug".
+        if debug:
+            traceback.print_exc()
+        line = " ".join(str(exc).split())  # one line, whatever the plugin wrote
+        if exc.log_path:
+            line += f" (traceback in {exc.log_path})"
+        print(f"novelmap: error: {line}", file=sys.stderr)
+        return PluginError.exit_code
     except OSError as exc:
         if exc.filename is None:
             return _internal_error()
         # A path the user gave that cannot be written or read: one line, like any CLI.
+        if debug:
+            traceback.print_exc()
         print(f"novelmap: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
         return UserError.exit_code
     except KeyboardInterrupt:
+        if debug:
+            traceback.print_exc()
         print("novelmap: interrupted; run the same command again to resume", file=sys.stderr)
         return 130
     except Exception:

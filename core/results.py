@@ -1,40 +1,76 @@
-"""The run directory: layout, atomic writes and the completion marker.
+"""The run directory: ownership, the lock, atomic writes, one commit point per mission.
 
 ::
 
     RUN_DIR/
-      config.yaml             the resolved config (every default filled in)
-      run.json                config hash, novelmap version, status
-      metrics.jsonl           one JSON record per finished mission
-      missions/001/path.json  the flown path and the cells annotated
-      missions/001/maps.npz   prediction (H x W), cell novelty (rows x cols), patch novelty
-      state/                  what resuming needs: segmenter checkpoint, planner state
-      COMPLETE                written last, atomically: the run is finished
+      .novelmap-run            marker: novelmap created this directory (written first)
+      .lock                    held (flock) by the process running it; names its pid and host
+      config.yaml              the resolved config (every default filled in)
+      run.json                 config hash, novelmap version, status
+      metrics.jsonl            one JSON record per committed mission
+      log.txt                  what the run printed; tracebacks of plugin faults
+      missions/001/path.json   the flown path and the cells annotated
+      missions/001/maps.npz    prediction (H x W), cell novelty (rows x cols), patch novelty
+      missions/001/state/      what resuming after mission 1 needs (segmenter, planners);
+                               kept for the last two committed missions
+      COMPLETE                 the run is finished (written before run.json says so)
 
-Every file is written to a temporary name in the same directory and renamed
-into place, so a killed run never leaves a half-written file. A mission counts
-as finished when its record is in ``metrics.jsonl``; that file is rewritten
-whole (atomically) after the mission's other files are in place.
+Ownership: novelmap writes only into a directory that is new, empty or
+carries its marker, and deletes (``--fresh``) only the entries it writes, so
+no file of the user's is ever touched.
+
+Commit point: a mission writes everything under ``missions/NNN/`` first, then
+rewrites ``metrics.jsonl`` whole and atomically with its record. The rename
+of ``metrics.jsonl`` is the commit: before it the mission does not exist
+(resume removes its folder and redoes it), after it the mission is finished
+and its state is the one resume loads. Every file is written to a temporary
+name in its directory and renamed into place; temporary files a kill left
+behind are removed the next time the run is opened.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import shutil
+import socket
 import tempfile
-from collections.abc import Callable
+import zipfile
+import zlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 import yaml
 
-from novelmap.errors import UserError
+from novelmap.errors import DamagedRunError, UserError
 
+MARKER = ".novelmap-run"
+LOCK = ".lock"
+CONFIG = "config.yaml"
+RUN_JSON = "run.json"
+METRICS = "metrics.jsonl"
 COMPLETE = "COMPLETE"
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+LOG = "log.txt"
+FAILED = "FAILED"
+MISSIONS = "missions"
+STATE = "state"
+#: Every top-level entry novelmap writes into a run directory; ``--fresh``
+#: removes these and nothing else.
+OWNED = (COMPLETE, RUN_JSON, METRICS, CONFIG, FAILED, LOG, MISSIONS)
+#: Environment variable for crash tests: ``before-commit:N`` or ``after-commit:N``
+#: makes the process SIGKILL itself at that point of mission N.
+CRASH_ENV = "NOVELMAP_TEST_CRASH_AT"
+
+
+def _umask() -> int:
+    # The umask can only be read by setting it; restore it at once.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> None:
@@ -47,7 +83,7 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
             fh.flush()
             os.fsync(fh.fileno())
         # mkstemp creates the file private (0600); give it the usual mode.
-        os.chmod(tmp, 0o666 & ~_UMASK)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -81,90 +117,300 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+def _crash_point(where: str, mission: int) -> None:
+    if os.environ.get(CRASH_ENV) == f"{where}:{mission}":
+        import signal
+
+        os.killpg(os.getpgrp(), signal.SIGKILL)
+
+
 class RunStore:
-    """Reads and writes one run directory."""
+    """Reads and writes one run directory; the only code that knows its layout."""
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
+        self._lock_fd: int | None = None
 
-    # -- status -------------------------------------------------------------
+    def damaged(self, name: str | Path, problem: str) -> DamagedRunError:
+        """The error for a file ``name`` of this run that does not read back."""
+        return DamagedRunError(
+            f"{self.root / name}: {problem}; the run cannot be read back: "
+            f"run again with --fresh to start it over, or delete {self.root}"
+        )
+
+    # -- ownership ------------------------------------------------------------
+    @property
+    def is_run(self) -> bool:
+        """Whether novelmap created this directory (its marker is there)."""
+        return (self.root / MARKER).is_file()
+
+    def check_claimable(self) -> None:
+        """Refuse, before anything is written, a path novelmap may not write into."""
+        if self.root.exists() and not self.root.is_dir():
+            raise UserError(f"{self.root}: exists and is not a directory")
+        if self.root.is_dir() and not self.is_run and any(self.root.iterdir()):
+            raise UserError(
+                f"{self.root}: not a novelmap run directory (no {MARKER} marker) and not empty; "
+                "novelmap writes only into new, empty or its own run directories: choose another --out"
+            )
+
+    def claim(self) -> None:
+        """Create the directory (or adopt an empty one) and write the marker."""
+        self.check_claimable()
+        self.root.mkdir(parents=True, exist_ok=True)
+        if not self.is_run:
+            from novelmap import __version__
+
+            write_json(self.root / MARKER, {"novelmap_version": __version__})
+
+    # -- the lock -----------------------------------------------------------------
+    def lock(self) -> None:
+        """Hold the run directory for this process; a second one is refused in one line.
+
+        The lock is an ``flock`` on ``.lock``, so the kernel releases it when
+        its holder dies: a lock left by a killed process is simply taken over.
+        """
+        path = self.root / LOCK
+        if path.is_symlink():
+            path.unlink()  # never lock (or write) a file outside the run directory
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666 & ~_umask())
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            owner = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            raise UserError(
+                f"{self.root}: in use by {owner[:200]}; wait for it to finish, or use another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
+        self._lock_fd = fd
+
+    def unlock(self) -> None:
+        if self._lock_fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._lock_fd, 0)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[RunStore]:
+        self.lock()
+        try:
+            yield self
+        finally:
+            self.unlock()
+
+    # -- status -----------------------------------------------------------------
     @property
     def is_complete(self) -> bool:
         return (self.root / COMPLETE).is_file()
 
-    def stored_hash(self) -> str | None:
-        path = self.root / "run.json"
+    def run_info(self) -> dict[str, Any] | None:
+        """``run.json`` as a dict, ``None`` if absent; a damaged one is a ``DamagedRunError``."""
+        path = self.root / RUN_JSON
         if not path.is_file():
             return None
-        return json.loads(path.read_text()).get("config_hash")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise self.damaged(RUN_JSON, f"not valid JSON ({str(exc)[:80]})") from None
+        if not isinstance(data, dict) or not isinstance(data.get("config_hash"), str):
+            raise self.damaged(RUN_JSON, "has no config_hash")
+        return data
 
-    def begin(self, config: dict[str, Any], config_hash: str, version: str, fresh: bool) -> None:
-        """Claim the directory for this config; refuse one that holds another config's run."""
-        if self.root.exists() and not self.root.is_dir():
-            raise UserError(f"{self.root}: exists and is not a directory")
-        old = self.stored_hash()
-        if old is not None and old != config_hash and not fresh:
-            raise UserError(
-                f"{self.root}: holds a run of another config (hash {old}, this one {config_hash}); "
-                "choose another --out or pass --fresh to replace it"
-            )
-        if fresh and self.root.exists():
-            self._clear()
-        self.root.mkdir(parents=True, exist_ok=True)
-        write_text(self.root / "config.yaml", yaml.safe_dump(config, sort_keys=False))
+    def stored_hash(self) -> str | None:
+        info = self.run_info()
+        return None if info is None else info["config_hash"]
+
+    def begin(self, config: dict[str, Any], config_hash: str, version: str) -> None:
+        """Record the config this run directory holds; the caller holds the lock."""
+        (self.root / COMPLETE).unlink(missing_ok=True)
+        write_text(self.root / CONFIG, yaml.safe_dump(config, sort_keys=False))
         write_json(
-            self.root / "run.json",
+            self.root / RUN_JSON,
             {"config_hash": config_hash, "novelmap_version": version, "status": "running"},
         )
 
-    def _clear(self) -> None:
-        (self.root / COMPLETE).unlink(missing_ok=True)
-        for name in ("metrics.jsonl", "run.json"):
-            (self.root / name).unlink(missing_ok=True)
-        for sub in ("missions", "state", "maps"):
-            shutil.rmtree(self.root / sub, ignore_errors=True)
+    def clear(self) -> None:
+        """Remove what novelmap wrote here (``--fresh``); the user's own files stay."""
+        if not self.is_run:
+            raise UserError(
+                f"{self.root}: not a novelmap run directory; --fresh deletes only those"
+            )
+        for name in OWNED:
+            path = self.root / name
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)
 
     def finish(self, status: str = "complete") -> None:
-        run = json.loads((self.root / "run.json").read_text())
-        run["status"] = status
-        write_json(self.root / "run.json", run)
+        """Mark the run finished (or failed): the marker first, so run.json is never ahead."""
         if status == "complete":
             write_text(self.root / COMPLETE, "")
+        try:
+            run = self.run_info() or {}
+        except DamagedRunError:
+            run = {}
+        run["status"] = status
+        write_json(self.root / RUN_JSON, run)
 
-    # -- missions -----------------------------------------------------------
+    def tidy(self, committed: int) -> None:
+        """After a kill: remove temp files, uncommitted missions and superseded state."""
+        for tmp in self.root.rglob(".*.tmp"):
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
+        missions = self.root / MISSIONS
+        if not missions.is_dir():
+            return
+        for d in missions.iterdir():
+            n = int(d.name) if d.name.isdigit() else None
+            if n is None or not d.is_dir():
+                continue
+            if n > committed:
+                shutil.rmtree(d)
+            elif n < committed - 1:
+                shutil.rmtree(d / STATE, ignore_errors=True)
+
+    def open_log(self) -> TextIO:
+        """``log.txt`` opened for appending, line-buffered.
+
+        A link planted at that name is removed, never followed: what the run
+        logs must not land in a file outside the run directory.
+        """
+        path = self.root / LOG
+        if path.is_symlink():
+            path.unlink()
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        return open(fd, "a", encoding="utf-8", buffering=1)
+
+    def append_log(self, text: str) -> Path:
+        with self.open_log() as fh:
+            fh.write(text if text.endswith("\n") else text + "\n")
+        return self.root / LOG
+
+    # -- missions ---------------------------------------------------------------
     def records(self) -> list[dict[str, Any]]:
-        path = self.root / "metrics.jsonl"
+        """The committed missions' records, in order.
+
+        A last line cut short (no newline, not JSON) is dropped: that mission
+        is redone. Anything else that does not read back is a ``DamagedRunError``.
+        """
+        path = self.root / METRICS
         if not path.is_file():
             return []
-        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise self.damaged(METRICS, "not a text file") from None
+        lines = text.split("\n")
+        tail = lines.pop()  # text after the last newline: empty unless the file was cut
+        records: list[dict[str, Any]] = []
+        for i, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+            except ValueError:
+                raise self.damaged(f"{METRICS}:{i}", "not a JSON record") from None
+            if not isinstance(record, dict) or record.get("mission") != len(records) + 1:
+                raise self.damaged(
+                    f"{METRICS}:{i}", f"expected the record of mission {len(records) + 1}"
+                )
+            records.append(record)
+        if tail.strip():
+            with contextlib.suppress(ValueError):
+                record = json.loads(tail)
+                if isinstance(record, dict) and record.get("mission") == len(records) + 1:
+                    records.append(record)
+        return records
 
     def mission_dir(self, mission: int) -> Path:
-        return self.root / "missions" / f"{mission:03d}"
+        return self.root / MISSIONS / f"{mission:03d}"
 
-    def write_mission(
+    def state_dir(self, mission: int) -> Path:
+        return self.mission_dir(mission) / STATE
+
+    def commit_mission(
         self,
         record: dict[str, Any],
         path: list,
         collected: list,
         maps: dict[str, np.ndarray] | None,
+        write_state: Callable[[Path], None],
     ) -> None:
-        """Store one finished mission; its record goes into ``metrics.jsonl`` last."""
-        mdir = self.mission_dir(record["mission"])
+        """Store one finished mission and commit it: its record goes into ``metrics.jsonl`` last.
+
+        ``write_state(directory)`` writes what resuming after this mission needs.
+        """
+        mission = record["mission"]
+        mdir = self.mission_dir(mission)
         write_json(mdir / "path.json", {"path": json_safe(path), "collected": json_safe(collected)})
         if maps:
             write_npz(mdir / "maps.npz", **maps)
-        records = [r for r in self.records() if r["mission"] < record["mission"]]
+        (mdir / STATE).mkdir(parents=True, exist_ok=True)
+        write_state(mdir / STATE)
+        _crash_point("before-commit", mission)
+        records = [r for r in self.records() if r["mission"] < mission]
         records.append(json_safe(record))
         text = "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in records)
-        write_text(self.root / "metrics.jsonl", text)
+        write_text(self.root / METRICS, text)  # the commit
+        _crash_point("after-commit", mission)
+        # The previous mission's state stays: a record cut short is redone from it.
+        if mission > 2:
+            shutil.rmtree(self.state_dir(mission - 2), ignore_errors=True)
 
     def read_path(self, mission: int) -> dict[str, list]:
-        return json.loads((self.mission_dir(mission) / "path.json").read_text())
+        name = Path(MISSIONS) / f"{mission:03d}" / "path.json"
+        try:
+            data = json.loads((self.root / name).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise self.damaged(name, "missing") from None
+        except (ValueError, UnicodeDecodeError):
+            raise self.damaged(name, "not valid JSON") from None
+        except OSError as exc:  # a folder in its place, or a file where its folder should be
+            raise self.damaged(name, f"not readable ({exc.strerror})") from None
+        if not isinstance(data, dict) or not all(
+            isinstance(data.get(k), list) for k in ("path", "collected")
+        ):
+            raise self.damaged(name, "expected lists 'path' and 'collected'")
+        return data
+
+    def has_maps(self, mission: int) -> bool:
+        return (self.mission_dir(mission) / "maps.npz").is_file()
 
     def read_maps(self, mission: int) -> dict[str, np.ndarray]:
-        with np.load(self.mission_dir(mission) / "maps.npz") as data:
-            return {k: data[k] for k in data.files}
+        name = Path(MISSIONS) / f"{mission:03d}" / "maps.npz"
+        path = self.root / name
+        if not path.is_file():
+            raise self.damaged(name, "missing")
+        if not zipfile.is_zipfile(path):
+            raise self.damaged(name, "not a .npz archive")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return {k: data[k] for k in data.files}
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+            raise self.damaged(name, f"not a readable .npz ({str(exc)[:80]})") from None
 
-    def state_path(self, name: str) -> Path:
-        (self.root / "state").mkdir(parents=True, exist_ok=True)
-        return self.root / "state" / name
+    def unclaim(self) -> None:
+        """Remove a directory ``claim`` created when the run stops before writing anything."""
+        if self.is_run and {p.name for p in self.root.iterdir()} <= {MARKER, LOCK}:
+            shutil.rmtree(self.root)
+
+    def state_file(self, mission: int, name: str) -> Path:
+        """A state file of a committed mission; missing is a ``DamagedRunError``."""
+        path = self.state_dir(mission) / name
+        if not path.is_file():
+            raise self.damaged(path.relative_to(self.root), "missing")
+        return path
+
+    def read_state_json(self, mission: int, name: str) -> dict[str, Any]:
+        path = self.state_file(mission, name)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (ValueError, UnicodeDecodeError):
+            raise self.damaged(path.relative_to(self.root), "not valid JSON") from None
+        if not isinstance(data, dict):
+            raise self.damaged(path.relative_to(self.root), "expected a JSON object")
+        return data

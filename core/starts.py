@@ -30,7 +30,9 @@ def mission_start(
     cell = cells[(mission - 1) % len(cells)]
     rows, cols = grid_shape
     if not (0 <= cell.row < rows and 0 <= cell.col < cols):
+        key = "missions.fixed_start" if start == "fixed" else "missions.start"
         raise UserError(
-            f"missions.start: cell {list(cell)} is outside the {rows} x {cols} grid of this world"
+            f"{key}: cell {list(cell)} is outside the {rows} x {cols} grid (rows x cols) "
+            "of this world"
         )
     return cell

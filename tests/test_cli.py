@@ -1,4 +1,4 @@
-"""The command line: exit codes 0 / 2 / 1, one line per user error, no traceback for them."""
+"""The command line: exit codes 0 / 2 / 3 / 1, one line per user or plugin error, no traceback for them."""
 
 import subprocess
 import sys
@@ -31,6 +31,22 @@ def test_version_and_help():
         assert _cli(command, "--help").returncode == 0, command
 
 
+def test_python_m_novelmap_is_the_cli():
+    out = subprocess.run(
+        [sys.executable, "-m", "novelmap", "--version"], capture_output=True, text=True
+    )
+    assert out.returncode == 0 and out.stdout.strip() == f"novelmap {novelmap.__version__}"
+
+
+def test_debug_is_a_global_flag(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    assert "--debug" in capsys.readouterr().out
+    parser = cli.build_parser()
+    assert parser.parse_args(["--debug", "plugins"]).debug is True
+    assert parser.parse_args(["plugins"]).debug is False
+
+
 def test_validate_a_good_config(tmp_path):
     path = tmp_path / "p.yaml"
     path.write_text("planner:\n  name: small_lawnmower\n")
@@ -46,7 +62,7 @@ def test_a_user_error_is_one_line_and_exit_2(tmp_path):
     out = _cli("run", str(path), "--out", str(tmp_path / "run"))
     assert out.returncode == 2
     assert out.stderr.splitlines() == [
-        "novelmap: error: missions.count: expected an integer >= 1, got 'five'"
+        "novelmap: error: missions.count: expected an integer >= 1 and <= 1000, got 'five'"
     ]
     assert not (tmp_path / "run").exists()  # nothing half-written
 
@@ -94,6 +110,22 @@ def test_an_internal_error_is_exit_1_with_a_traceback(monkeypatch, capsys):
     assert cli.main(["run", "whatever.yaml"]) == 1
     err = capsys.readouterr().err
     assert "Traceback" in err and "internal error" in err
+    assert err.splitlines()[-1].startswith("novelmap: internal error (a bug)")
+
+
+def test_a_plugin_error_is_one_line_and_exit_3(monkeypatch, capsys):
+    from novelmap.errors import PluginError
+
+    def broken(*args, **kwargs):
+        raise PluginError(
+            "load() raised KeyError: 'x'", plugin="world plugin 'w' (distribution 'd')"
+        )
+
+    monkeypatch.setattr(novelmap, "run", broken)
+    assert cli.main(["run", "whatever.yaml"]) == 3
+    assert capsys.readouterr().err.splitlines() == [
+        "novelmap: error: world plugin 'w' (distribution 'd'): load() raised KeyError: 'x'"
+    ]
 
 
 def test_world_renders_a_png(tmp_path):

@@ -133,12 +133,20 @@ def test_control_is_not_systematically_informative():
     assert abs(np.mean(scores) - 0.5) < 0.1
 
 
+def test_cells_beyond_the_fitted_grid_read_the_field_periodically():
+    # A calibration map larger than the survey is scored on cells the survey lacks.
+    est = fitted(Grid(2, 3))
+    far = est.score(np.zeros((2, 1, 1, 1)), [Cell(2, 0), Cell(3, 4)])
+    near = est.score(np.zeros((2, 1, 1, 1)), [Cell(0, 0), Cell(1, 1)])
+    np.testing.assert_array_equal(far, near)
+
+
 def test_errors_name_what_was_expected():
     grid = Grid(2, 3)
     with pytest.raises(RuntimeError, match="before fit"):
         RandomNovelty().score(np.zeros((1, 1, 1, 1)), [Cell(0, 0)])
-    with pytest.raises(UserError, match=r"cell \(2, 0\) is outside the 2 x 3 grid"):
-        fitted(grid).score(np.zeros((1, 1, 1, 1)), [Cell(2, 0)])
+    with pytest.raises(UserError, match=r"cell \(-1, 0\) is not a grid cell"):
+        fitted(grid).score(np.zeros((1, 1, 1, 1)), [Cell(-1, 0)])
     with pytest.raises(UserError, match="2 images but 1 cells"):
         fitted(grid).score(np.zeros((2, 1, 1, 1)), [Cell(0, 0)])
     with pytest.raises(UserError, match="length_scale must be >= 0"):

@@ -39,7 +39,7 @@ def test_two_missions_leave_a_complete_run_directory(tiny_run):
     for r in tiny_run.records:
         assert 0.0 <= r["miou"] <= 1.0
         assert r["alpha"] <= r["beta"]
-        assert r["calibration"] == "calibration map"
+        assert r["calibration"] == "calibration map (256 x 256 px, 4 x 4 cells)"
         assert r["path_length"] <= 6
         assert set(r["iou"]) == {"other", "grass", "tree", "sand", "water"}
         assert np.asarray(r["confusion"]).shape == (5, 5)
@@ -98,13 +98,16 @@ def test_another_segmenter_runs_the_whole_pipeline(tmp_path):
     assert result.records[-1]["miou"] > 0.1
 
 
-def test_without_a_calibration_map_the_seen_cells_calibrate(tmp_path):
-    config = {
-        **TINY,
-        "world": {"name": "synthetic", "params": {**TINY["world"]["params"], "calibration": False}},
-    }
-    result = run_pipeline(config, out=tmp_path / "run")
-    assert result.records[0]["calibration"].startswith("survey cells seen so far")
+def test_without_a_calibration_map_cells_the_model_did_not_train_on_calibrate(tmp_path):
+    world = {"name": "synthetic", "params": {**TINY["world"]["params"], "calibration": False}}
+    # Mission 1 collects 6 or 7 cells: 10 % held out is none, so unflown cells calibrate.
+    result = run_pipeline({**TINY, "world": world}, out=tmp_path / "run")
+    assert result.records[0]["calibration"].startswith("survey cells outside the pool (")
+    # With 70 % held out for early stopping, those cells calibrate.
+    segmenter = {"name": "fcn", "params": {**TINY["segmenter"]["params"], "val_fraction": 0.7}}
+    config = {**TINY, "world": world, "segmenter": segmenter}
+    result = run_pipeline(config, out=tmp_path / "held")
+    assert result.records[0]["calibration"].startswith("held-out pool cells (4 ")
 
 
 def test_the_return_leg_can_stay_unannotated(tmp_path):

@@ -30,33 +30,54 @@ def test_json_safe_turns_nan_into_null():
     }
 
 
+def _no_state(directory):
+    (directory / "planners.json").write_text("{}")
+
+
 def test_missions_round_trip_and_completion(tmp_path):
     store = RunStore(tmp_path / "run")
-    store.begin({"seed": 0}, "abc", "0.1", fresh=False)
+    store.claim()
+    store.begin({"seed": 0}, "abc", "0.1")
     assert not store.is_complete
-    store.write_mission({"mission": 1, "miou": 0.5}, [[0, 0]], [[0, 0]], {"m": np.eye(2)})
-    store.write_mission(
-        {"mission": 2, "miou": float("nan")}, [[0, 0], [0, 1], [0, 0]], [[0, 1]], None
+    store.commit_mission(
+        {"mission": 1, "miou": 0.5}, [[0, 0]], [[0, 0]], {"m": np.eye(2)}, _no_state
+    )
+    store.commit_mission(
+        {"mission": 2, "miou": float("nan")}, [[0, 0], [0, 1], [0, 0]], [[0, 1]], None, _no_state
     )
     assert [r["mission"] for r in store.records()] == [1, 2]
     assert store.records()[1]["miou"] is None
     assert store.read_path(2)["collected"] == [[0, 1]]
     assert np.array_equal(store.read_maps(1)["m"], np.eye(2))
-    # rewriting a mission replaces it and drops the later ones
-    store.write_mission({"mission": 1, "miou": 0.7}, [[0, 0]], [[0, 0]], None)
+    assert store.read_state_json(2, "planners.json") == {}
+    # recommitting a mission replaces it and drops the later ones
+    store.commit_mission({"mission": 1, "miou": 0.7}, [[0, 0]], [[0, 0]], None, _no_state)
     assert [r["miou"] for r in store.records()] == [0.7]
     store.finish()
     assert store.is_complete
     assert json.loads((store.root / "run.json").read_text())["status"] == "complete"
 
 
-def test_a_directory_of_another_config_is_refused(tmp_path):
-    store = RunStore(tmp_path)
-    store.begin({}, "aaa", "0.1", fresh=False)
-    with pytest.raises(UserError, match="holds a run of another config"):
-        RunStore(tmp_path).begin({}, "bbb", "0.1", fresh=False)
-    RunStore(tmp_path).begin({}, "bbb", "0.1", fresh=True)
-    assert RunStore(tmp_path).stored_hash() == "bbb"
+def test_only_the_last_two_missions_keep_their_state(tmp_path):
+    store = RunStore(tmp_path / "run")
+    store.claim()
+    for m in (1, 2, 3):
+        store.commit_mission({"mission": m}, [[0, 0]], [[0, 0]], None, _no_state)
+    assert [store.state_dir(m).is_dir() for m in (1, 2, 3)] == [False, True, True]
+
+
+def test_clear_refuses_a_directory_without_the_marker(tmp_path):
+    (tmp_path / "metrics.jsonl").write_text("mine")
+    with pytest.raises(UserError, match="not a novelmap run directory"):
+        RunStore(tmp_path).clear()
+    assert (tmp_path / "metrics.jsonl").read_text() == "mine"
+
+
+def test_claim_refuses_a_non_empty_folder_and_writes_nothing(tmp_path):
+    (tmp_path / "site.tif").write_bytes(b"x")
+    with pytest.raises(UserError, match="not empty"):
+        RunStore(tmp_path).claim()
+    assert [p.name for p in tmp_path.iterdir()] == ["site.tif"]
 
 
 def test_atomic_files_get_the_usual_permissions(tmp_path):

@@ -71,10 +71,10 @@ class RandomNovelty(NoveltyEstimator):
         g = self.patch_grid
         out = np.empty((len(cells), g, g), dtype=np.float32)
         for i, (r, c) in enumerate(cells):
-            if not (0 <= r < rows and 0 <= c < cols):
-                raise UserError(
-                    f"random novelty score: cell {(int(r), int(c))} is outside the "
-                    f"{rows} x {cols} grid it was fitted on"
-                )
+            if r < 0 or c < 0:
+                raise UserError(f"random novelty score: cell {(int(r), int(c))} is not a grid cell")
+            # Cells beyond the fitted grid (a calibration map larger than the survey)
+            # read the field periodically, so their values share its distribution.
+            r, c = r % rows, c % cols
             out[i] = self.field_[r * g : (r + 1) * g, c * g : (c + 1) * g]
         return out

@@ -1,0 +1,50 @@
+"""A calibration map of another size than the survey gets its own grid, and calibrates."""
+
+import numpy as np
+from support_worlds import write_png
+
+from novelmap.calibration import novelty_thresholds
+from novelmap.grid import Grid
+from novelmap.pipeline import run_pipeline
+from novelmap_novelty_random.estimator import RandomNovelty
+
+
+def _pair(tmp_path, name, height, width, seed):
+    rng = np.random.default_rng(seed)
+    image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    labels = (np.arange(width)[None, :] * 2 // width + np.zeros((height, 1), int)).astype(np.uint8)
+    write_png(tmp_path / f"{name}.png", image)
+    write_png(tmp_path / f"{name}_labels.png", labels)
+    return str(tmp_path / f"{name}.png"), str(tmp_path / f"{name}_labels.png")
+
+
+def test_a_differently_sized_calibration_map_sets_alpha_and_beta(tmp_path):
+    image, labels = _pair(tmp_path, "survey", 256, 256, 0)
+    calib_image, calib_labels = _pair(tmp_path, "calib", 128, 320, 1)  # 2 x 5 cells, survey 4 x 4
+    config = {
+        "world": {
+            "name": "orthomosaic",
+            "params": {
+                "image": image,
+                "labels": labels,
+                "class_names": ["left", "right"],
+                "calibration_image": calib_image,
+                "calibration_labels": calib_labels,
+            },
+        },
+        "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
+        "novelty": {"name": "random", "params": {"seed": 3, "length_scale": 0.5}},
+        "missions": {"count": 1, "energy": 6, "cell_size": 64},
+        "evaluation": {"quantiles": [0.2, 0.9]},
+        "threads": 1,
+    }
+    record = run_pipeline(config, out=tmp_path / "run").records[0]
+    assert record["calibration"] == "calibration map (320 x 128 px, 5 x 2 cells)"
+    # The same field scored on the calibration map's own 2 x 5 grid gives the thresholds.
+    est = RandomNovelty(seed=3, length_scale=0.5).fit(None, None, grid=Grid(4, 4, 64), seed=0)
+    cells = list(Grid(2, 5, 64).cells())
+    heat = est.score(np.zeros((len(cells), 64, 64, 3), np.float32), cells)
+    expected = novelty_thresholds(heat.mean(axis=(1, 2)), (0.2, 0.9))
+    assert (record["alpha"], record["beta"]) == expected
+    survey = est.score(np.zeros((16, 64, 64, 3), np.float32), list(Grid(4, 4, 64).cells()))
+    assert expected != novelty_thresholds(survey.mean(axis=(1, 2)), (0.2, 0.9))
