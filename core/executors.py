@@ -9,9 +9,22 @@ failed, with its traceback in ``RUN_DIR/FAILED``. An interrupt (Ctrl-C, a
 kill) is not a failure: the run directory is left as it is and resuming the
 matrix continues it.
 
+Ownership: before it writes anything (even the log), :func:`execute_run`
+claims the run directory (:meth:`RunStore.claim`: new, empty or already
+novelmap's) and checks that no other process holds its lock. A directory that
+is refused is a failed run with that one-line reason, and nothing is written
+into it.
+
+Concurrency: at most ``workers`` runs execute at once under every executor
+(the local pool has that many processes; Ray gets that many tasks in flight,
+the next submitted when one finishes, whatever each task's ``num_cpus``).
+
 Threads: each run gets ``max(1, cores // workers)`` torch threads, where
 ``workers`` is the number of runs executing at once, so parallel runs do not
-oversubscribe the cores; a config that sets ``threads`` keeps its own.
+oversubscribe the cores; a config that sets ``threads`` keeps its own. Worker
+processes (pool and Ray) get ``OMP_WAIT_POLICY=PASSIVE`` unless the driver's
+environment sets it: OpenMP threads that spin while waiting starve each other
+on a busy machine.
 """
 
 from __future__ import annotations
@@ -35,12 +48,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import novelmap
-from novelmap.errors import UserError
-from novelmap.results import write_text
+from novelmap.errors import DamagedRunError, UserError
+from novelmap.results import FAILED, RunStore, write_text
 
-FAILED = "FAILED"
-LOG = "log.txt"
 EXECUTORS = ("local", "ray")
+#: Set in every worker process's environment unless the driver's sets it.
+WORKER_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
 
 RunFunction = Callable[[dict[str, Any], str], Any]
 """Runs one pipeline: takes the resolved config dict and the run directory."""
@@ -183,22 +196,55 @@ def _warnings_to(log: TextIO):
     return show
 
 
+def worker_env() -> dict[str, str]:
+    """The variables of :data:`WORKER_ENV` as a worker should see them: the driver's value
+    where it has one, the default otherwise."""
+    return {name: os.environ.get(name, value) for name, value in WORKER_ENV.items()}
+
+
+def _prepare_worker() -> None:
+    # Before the run imports torch: OpenMP reads its settings when it loads.
+    for name, value in WORKER_ENV.items():
+        os.environ.setdefault(name, value)
+
+
+def claim_run_dir(run_dir: Path) -> None:
+    """Make ``run_dir`` this run's before anything is written into it.
+
+    A ``UserError`` when it is not novelmap's (files of someone else's in it)
+    or another process holds its lock (the same matrix running twice).
+    """
+    store = RunStore(run_dir)
+    store.claim()
+    # A probe, not a hold: the run function (run_pipeline) takes the lock itself,
+    # and a second flock of this process on another descriptor would be refused.
+    with store.locked():
+        pass
+
+
 def execute_run(
     task: RunTask, run_fn: RunFunction = pipeline_run, isolated: bool = False
 ) -> RunOutcome:
-    """Run one task: limit threads, capture its output, record a failure.
+    """Run one task: claim its directory, limit threads, capture its output, record a failure.
 
     ``isolated`` says the call owns its process (a pool or Ray worker), which
-    allows redirecting file descriptors. Only ``Exception`` counts as a
-    failure; ``KeyboardInterrupt`` and ``SystemExit`` propagate and leave the
-    run directory to be resumed.
+    allows redirecting file descriptors and setting :data:`WORKER_ENV`. Only
+    ``Exception`` counts as a failure; ``KeyboardInterrupt`` and
+    ``SystemExit`` propagate and leave the run directory to be resumed. A run
+    directory that cannot be claimed is a failed run whose directory is left
+    exactly as it was (no log, no ``FAILED``).
     """
+    if isolated:
+        _prepare_worker()
     run_dir = Path(task.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        claim_run_dir(run_dir)
+    except (UserError, OSError) as exc:  # not ours, in use, or not writable
+        return RunOutcome(task.name, "failed", time.perf_counter() - t0, _one_line(exc))
     (run_dir / FAILED).unlink(missing_ok=True)  # a failed run is being redone
     threads = task.config.get("threads") or task.threads
-    t0 = time.perf_counter()
-    with open(run_dir / LOG, "a", encoding="utf-8", buffering=1) as log:
+    with RunStore(run_dir).open_log() as log:
         log.write(
             f"{_now()} novelmap {novelmap.__version__}: run {task.name} started "
             f"(pid {os.getpid()}, {threads or 'default'} torch threads)\n"
@@ -230,14 +276,33 @@ def _one_line(exc: BaseException, limit: int = 300) -> str:
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
-def record_failure(run_dir: Path, text: str) -> None:
-    """Write ``FAILED`` atomically and mark ``run.json`` (if the run got that far)."""
-    write_text(run_dir / FAILED, text if text.endswith("\n") else text + "\n")
-    if (run_dir / "run.json").is_file():
-        from novelmap.results import RunStore
+def record_failure(run_dir: Path, text: str) -> bool:
+    """Write ``FAILED`` atomically and mark ``run.json`` failed; whether it was recorded.
 
-        with contextlib.suppress(Exception):  # a broken run.json must not hide the failure
-            RunStore(run_dir).finish(status="failed")
+    Only into a directory that is novelmap's (or can be claimed) and that no
+    other process holds: a run that failed because the directory was in use
+    must not mark the run of the process using it. ``run.json`` is only ever
+    changed from a status to ``failed``: it is not created, and a damaged one
+    is left as it is (``FAILED`` says what happened; resuming names the damage).
+    """
+    store = RunStore(run_dir)
+    try:
+        store.claim()
+        store.lock()
+    except (UserError, OSError):
+        return False
+    try:
+        write_text(run_dir / FAILED, text if text.endswith("\n") else text + "\n")
+        try:
+            info = store.run_info()
+        except DamagedRunError:
+            info = None
+        if info is not None and info.get("status") != "failed":
+            with contextlib.suppress(OSError):  # FAILED is written: that is the record
+                store.finish(status="failed")
+        return True
+    finally:
+        store.unlock()
 
 
 # -- executors --------------------------------------------------------------------------------
@@ -302,7 +367,7 @@ class LocalExecutor(Executor):
         pool = ProcessPoolExecutor(
             max_workers=workers,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=_ignore_interrupts,
+            initializer=_init_pool_worker,
         )
         futures = {pool.submit(execute_run, task, run_fn, True): task for task in tasks}
         pending = set(futures)
@@ -327,9 +392,11 @@ class LocalExecutor(Executor):
             pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _ignore_interrupts() -> None:
-    """Pool workers leave Ctrl-C to the driver, which then terminates them."""
+def _init_pool_worker() -> None:
+    """Pool workers leave Ctrl-C to the driver, which then terminates them; they get
+    :data:`WORKER_ENV` before any run loads torch."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _prepare_worker()
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
@@ -353,7 +420,9 @@ def _lost(task: RunTask, exc: BaseException) -> RunOutcome:
 
 
 class RayExecutor(Executor):
-    """Each run is a Ray task with ``num_cpus`` = its torch threads.
+    """Each run is a Ray task with ``num_cpus`` = its torch threads; at most ``workers``
+    tasks are in flight (submitted, not finished) at once, so ``--workers`` bounds the
+    runs executing at once even where a config's ``threads`` makes tasks smaller.
 
     Without ``address`` a local Ray instance is started with this machine's
     cores and shut down afterwards; with one, the runs go to that cluster,
@@ -391,26 +460,42 @@ class RayExecutor(Executor):
                 )
             started = True
         refs: dict[Any, RunTask] = {}
+        pending: list[Any] = []
         try:
-            cores = int(ray.cluster_resources().get("CPU", 1))
+            cores = max(1, int(ray.cluster_resources().get("CPU", 1)))
             workers = min(self.workers or cores, len(tasks))
             threads = threads_per_run(cores, workers)
             remote = ray.remote(execute_run)
-            for task in tasks:
-                task = replace(task, threads=threads)
-                cpus = task.config.get("threads") or threads
-                ref = remote.options(num_cpus=cpus, max_retries=0).remote(task, run_fn, True)
+            runtime_env = {"env_vars": worker_env()}
+            queue = [replace(task, threads=threads) for task in tasks]
+            queue.reverse()  # submitted from the end: pop() keeps the matrix's order
+
+            def submit() -> None:
+                task = queue.pop()
+                # num_cpus places the task on a node with room for its threads; the
+                # window of `workers` tasks in flight is what bounds concurrency.
+                cpus = min(task.config.get("threads") or threads, cores)
+                ref = remote.options(num_cpus=cpus, max_retries=0, runtime_env=runtime_env).remote(
+                    task, run_fn, True
+                )
                 refs[ref] = task
-            pending = list(refs)
+                pending.append(ref)
+
+            while queue and len(pending) < workers:
+                submit()
             while pending:
-                done, pending = ray.wait(pending, num_returns=1)
+                done, rest = ray.wait(pending, num_returns=1)
+                pending[:] = rest
                 for ref in done:
                     try:
-                        yield ray.get(ref)
+                        outcome = ray.get(ref)
                     except Exception as exc:  # the worker crashed or the task could not start
-                        yield _lost(refs[ref], exc)
+                        outcome = _lost(refs[ref], exc)
+                    if queue:
+                        submit()
+                    yield outcome
         except BaseException:
-            for ref in refs:
+            for ref in pending:
                 with contextlib.suppress(Exception):
                     ray.cancel(ref, force=True)
             raise

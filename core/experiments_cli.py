@@ -5,11 +5,22 @@ takes the parsed arguments and returns the exit code; user errors are raised
 as ``UserError`` for the CLI to print. ``matrix`` exits with 0 when every run
 is complete and with 3 when any run failed (the others still ran; each
 failure's traceback is in its run directory's ``FAILED`` file).
+
+``summarize`` and ``report`` read run directories and never write into a
+run's files. A complete run of a matrix that does not read back (a damaged
+``metrics.jsonl``, ``run.json`` or ``config.yaml``, a committed mission's
+``path.json`` or ``maps.npz`` missing or corrupt) is named in one line on
+stderr, ``novelmap: warning: <what and where, and the remedy>; left out``, and
+the command goes on with the other runs: exit 0 when at least one complete run
+was summarised. Exit 2 with one error line when none was (every complete run
+damaged, or none complete yet), and for ``report`` on a single run directory
+that is damaged; in those cases nothing is written.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 EXIT_RUNS_FAILED = 3
 
@@ -38,10 +49,15 @@ def cmd_matrix(args: argparse.Namespace) -> int:
     return 0 if not outcome.failed else EXIT_RUNS_FAILED
 
 
+def warn_left_out(line: str) -> None:
+    """One damaged run, on stderr: it is left out and the command goes on."""
+    print(f"novelmap: warning: {line}; left out", file=sys.stderr, flush=True)
+
+
 def cmd_summarize(args: argparse.Namespace) -> int:
     from novelmap.summary import summarize, write_summary
 
-    summary = summarize(args.matrix_dir, target=args.target)
+    summary = summarize(args.matrix_dir, target=args.target, warn=warn_left_out)
     csv_path, md_path = write_summary(summary)
     print(f"wrote {csv_path} and {md_path}")
     return 0
@@ -50,7 +66,9 @@ def cmd_summarize(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from novelmap.report import write_report
 
-    report = write_report(args.dir, mission=args.mission, out=args.out, target=args.target)
+    report = write_report(
+        args.dir, mission=args.mission, out=args.out, target=args.target, warn=warn_left_out
+    )
     print(f"wrote {report}")
     return 0
 
@@ -147,4 +165,11 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_report)
 
 
-__all__ = ["EXIT_RUNS_FAILED", "add_commands", "cmd_matrix", "cmd_report", "cmd_summarize"]
+__all__ = [
+    "EXIT_RUNS_FAILED",
+    "add_commands",
+    "cmd_matrix",
+    "cmd_report",
+    "cmd_summarize",
+    "warn_left_out",
+]

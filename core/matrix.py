@@ -67,9 +67,10 @@ from typing import Any
 
 from novelmap.config import load_config, read_yaml
 from novelmap.errors import UserError
-from novelmap.executors import FAILED, Executor, RunFunction, RunOutcome, RunTask, pipeline_run
-from novelmap.registry import Registry
-from novelmap.results import COMPLETE, write_json
+from novelmap.executors import Executor, RunFunction, RunOutcome, RunTask, pipeline_run
+from novelmap.preflight import preflight
+from novelmap.registry import Registry, get_registry
+from novelmap.results import COMPLETE, FAILED, RUN_JSON, RunStore, write_json
 
 MATRIX_KEYS = ("description", "base", "set", "axes", "exclude", "include", "output")
 MATRIX_JSON = "matrix.json"
@@ -379,6 +380,8 @@ def resolve_runs(matrix: Matrix, registry: Registry | None = None) -> list[RunSp
             for key, value in {**matrix.common, **assignment}.items():
                 _assign(data, key, value)
             config = load_config(data, registry=registry)
+            # What a run would reject after minutes of training is found now, for every run.
+            preflight(config, registry or get_registry())
         except UserError as exc:
             label = _label(assignment)
             for line in exc.lines:
@@ -420,10 +423,15 @@ def run_status(run_dir: Path) -> str:
     return "pending"
 
 
+def is_run_dir(directory: Path) -> bool:
+    """A run directory: novelmap's marker, or a ``run.json`` (matrices made before the marker)."""
+    return RunStore(directory).is_run or (directory / RUN_JSON).is_file()
+
+
 def _holds_results(directory: Path) -> bool:
     if (directory / MATRIX_JSON).is_file():
         return True
-    return directory.is_dir() and any((d / "run.json").is_file() for d in directory.iterdir())
+    return directory.is_dir() and any(is_run_dir(d) for d in directory.iterdir())
 
 
 def check_output(matrix: Matrix, resume: bool) -> None:
@@ -464,7 +472,22 @@ def read_matrix_json(directory: str | Path) -> dict[str, Any]:
         raise UserError(
             f"{directory}: no {MATRIX_JSON}; expected a matrix directory written by `novelmap matrix`"
         )
-    return json.loads(path.read_text())
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise UserError(
+            f"{path}: not valid JSON ({str(exc)[:80]}); run the matrix again with --resume "
+            "to rewrite it"
+        ) from None
+    runs = data.get("runs") if isinstance(data, dict) else None
+    if not isinstance(runs, list) or not all(
+        isinstance(r, dict) and isinstance(r.get("name"), str) for r in runs
+    ):
+        raise UserError(
+            f"{path}: expected a list 'runs' of runs with names; run the matrix again with "
+            "--resume to rewrite it"
+        )
+    return data
 
 
 # -- running -------------------------------------------------------------------------------
@@ -515,11 +538,14 @@ def run_matrix(
         )
     write_matrix_json(matrix, runs, statuses)
     errors: dict[str, str] = {}
+    failed_now: set[str] = set()
     bar = _bar(len(runs), len(skipped), progress)
     t0 = time.monotonic()
     try:
         for outcome in executor.run([r.task() for r in todo], run_fn):
             statuses[outcome.name] = outcome.status
+            if outcome.status == "failed":
+                failed_now.add(outcome.name)
             if outcome.error:
                 errors[outcome.name] = outcome.error
             write_matrix_json(matrix, runs, statuses)
@@ -529,7 +555,14 @@ def run_matrix(
     finally:
         if bar is not None:
             bar.close()
-        statuses = {r.name: run_status(r.run_dir) for r in runs}
+        # As found on disk, except a run that failed without a FAILED file to say so
+        # (its directory was refused: not novelmap's, or in use by another process).
+        statuses = {
+            r.name: "failed"
+            if r.name in failed_now and run_status(r.run_dir) != "complete"
+            else run_status(r.run_dir)
+            for r in runs
+        }
         write_matrix_json(matrix, runs, statuses)
     if echo:
         _echo_outcome(echo, statuses, skipped, errors, matrix, time.monotonic() - t0)
@@ -538,9 +571,7 @@ def run_matrix(
 
 def _stale_runs(directory: Path, names: set[str]) -> list[str]:
     return sorted(
-        d.name
-        for d in directory.iterdir()
-        if d.is_dir() and d.name not in names and (d / "run.json").exists()
+        d.name for d in directory.iterdir() if d.is_dir() and d.name not in names and is_run_dir(d)
     )
 
 
@@ -572,7 +603,8 @@ def _echo_outcome(
         if status == "failed":
             error = errors.get(name) or "see its FAILED file"
             echo(f"  failed: {name}: {error}")
-            echo(f"          traceback in {matrix.output / name / FAILED}")
+            if (matrix.output / name / FAILED).is_file():
+                echo(f"          traceback in {matrix.output / name / FAILED}")
     if counts.get("complete"):
         echo(f"summarize with: novelmap summarize {matrix.output}")
 
@@ -598,6 +630,7 @@ __all__ = [
     "check_output",
     "dry_run_lines",
     "expand",
+    "is_run_dir",
     "load_matrix",
     "parse_matrix",
     "read_matrix_json",

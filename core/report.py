@@ -16,6 +16,13 @@ from loading each run's world through the registry. Written into
   as an arrow (the paper's Figs. 1 and 3);
 * ``report.md``, which ties them together with the summary tables.
 
+The report writes only into its output directory and never changes a file of
+a run. For a matrix, a damaged run (one that does not read back, see
+``novelmap.summary``) is named through ``warn`` and left out, like a run that
+is not complete; a matrix none of whose complete runs reads back, or one run
+directory that is damaged, is a ``UserError`` (``DamagedRunError``) before
+anything is written.
+
 Every map panel is drawn in grid coordinates (cell ``(row, col)`` centred on
 ``x = col, y = row``), the convention of ``novelmap.path_render``.
 """
@@ -34,19 +41,22 @@ from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.heatmap import cell_novelty, heatmap_gradient
 from novelmap.interfaces import Cell
-from novelmap.matrix import MATRIX_JSON, canonical
+from novelmap.matrix import MATRIX_JSON, canonical, is_run_dir
 from novelmap.path_render import plot_path
 from novelmap.registry import Registry, get_registry
-from novelmap.results import RunStore, write_text
+from novelmap.results import MARKER, RUN_JSON, write_text
 from novelmap.scoring import cell_heatmap
 from novelmap.summary import (
     Method,
     RunData,
     Summary,
+    Warn,
+    check_runs,
+    check_target,
     group_methods,
     load_runs,
     markdown_tables,
-    summarize,
+    summarize_runs,
 )
 from novelmap.world_render import IGNORE_COLOUR, class_colours
 
@@ -255,10 +265,9 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
             if (run.config.get("evaluation") or {}).get("map") == "test"
             else world.survey
         )
-        store = RunStore(run.run_dir)
-        flown = store.read_path(n)["path"]
+        flown = run.path(n)["path"]
         earlier = [tuple(c) for m in range(1, n) for c in run.collected(m)]
-        maps = store.read_maps(n) if run.maps_file(n).is_file() else {}
+        maps = run.maps(n) if run.has_maps(n) else {}
         class_names = list(world.class_names)
 
         _show(row[0], rgb_image(_grid_area(world.survey.image, grid, 0.0)), grid)
@@ -298,13 +307,13 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
 def most_novel_visit(run: RunData, mission: int) -> tuple[tuple[int, int], np.ndarray] | None:
     """The visited cell of ``mission`` with the highest novelty under the model it flew
     with (mission - 1's maps), and that model's whole patch field; ``None`` without one."""
-    if mission < 2 or not run.maps_file(mission - 1).is_file():
+    if mission < 2 or not run.has_maps(mission - 1):
         return None
-    maps = RunStore(run.run_dir).read_maps(mission - 1)
+    maps = run.maps(mission - 1)
     if "patch_novelty" not in maps or "cell_novelty" not in maps:
         return None
     novelty = maps["cell_novelty"]
-    visited = dict.fromkeys(tuple(c) for c in RunStore(run.run_dir).read_path(mission)["path"])
+    visited = dict.fromkeys(tuple(c) for c in run.path(mission)["path"])
     cell = max(visited, key=lambda c: float(novelty[c]))
     return cell, np.asarray(maps["patch_novelty"], dtype=np.float32)
 
@@ -384,19 +393,30 @@ def _gradient_arrow(ax, heat: np.ndarray, field_range: float, d_row: float, d_co
 # -- the page ----------------------------------------------------------------------------------------
 
 
-def _series_of_matrix(directory: Path) -> tuple[list[Series], dict[str, Any]]:
+def _series_of_matrix(
+    directory: Path, target: float, warn: Warn | None
+) -> tuple[list[Series], dict[str, Any], Summary]:
     meta, runs = load_runs(directory)
+    found = check_runs(runs, warn)
     methods: list[Method] = [m for m in group_methods(runs) if m.runs]
     if not methods:
+        if found:
+            raise UserError(
+                f"{directory}: nothing to report on: all {len(found)} complete runs are "
+                "damaged and were left out"
+            )
         raise UserError(f"{directory}: no complete run to report on yet")
+    summary = summarize_runs(directory, meta, runs, target)
     colours = method_colours(len(methods))
-    return [Series(m.label, m.runs, c) for m, c in zip(methods, colours, strict=True)], meta
+    series = [Series(m.label, m.runs, c) for m, c in zip(methods, colours, strict=True)]
+    return series, meta, summary
 
 
 def _series_of_run(directory: Path) -> list[Series]:
     run = RunData(directory.name, directory)
-    if not run.records:
+    if not run.records:  # a damaged metrics.jsonl raises here: one line, nothing written
         raise UserError(f"{directory}: the run has no finished mission yet")
+    run.check()
     label = f"{run.planner} + {(run.config.get('novelty') or {}).get('name', '?')}"
     return [Series(label, [run], method_colours(1)[0])]
 
@@ -407,24 +427,31 @@ def write_report(
     out: str | Path | None = None,
     target: float = 0.5,
     registry: Registry | None = None,
+    warn: Warn | None = None,
 ) -> Path:
-    """Draw every figure and write ``report.md``; returns its path."""
+    """Draw every figure and write ``report.md``; returns its path.
+
+    Everything is read and checked before the output directory is made, so a
+    report that fails on its input writes nothing. ``warn`` is told each
+    damaged run of a matrix, which is left out.
+    """
     directory = Path(directory)
     if mission < 1:
         raise UserError(f"--mission: expected a mission number >= 1, got {mission}")
+    check_target(target)
     is_matrix = (directory / MATRIX_JSON).is_file()
-    if not is_matrix and not (directory / "run.json").is_file():
+    if not is_matrix and not is_run_dir(directory):
         raise UserError(
-            f"{directory}: neither a matrix directory ({MATRIX_JSON}) nor a run directory (run.json)"
+            f"{directory}: neither a matrix directory ({MATRIX_JSON}) nor a run directory "
+            f"({MARKER} or {RUN_JSON})"
         )
+    if is_matrix:
+        series, meta, summary = _series_of_matrix(directory, target, warn)
+    else:
+        series, meta, summary = _series_of_run(directory), {}, None
     out = Path(out) if out is not None else directory / "report"
     out.mkdir(parents=True, exist_ok=True)
     worlds = _Worlds(registry or get_registry())
-    if is_matrix:
-        series, meta = _series_of_matrix(directory)
-        summary = summarize(directory, target)
-    else:
-        series, meta, summary = _series_of_run(directory), {}, None
 
     figures = [plot_miou(series, out / "miou.png")]
     figures.append(plot_mission_maps(series, mission, worlds, out / f"maps_mission{mission}.png"))
@@ -452,6 +479,9 @@ def _page(
         lines += [description, ""]
     n_runs = sum(len(s.runs) for s in series)
     lines += [f"{len(series)} method(s), {n_runs} complete run(s).", ""]
+    if summary is not None and summary.damaged:
+        names = ", ".join(summary.damaged)
+        lines += [f"Left out, damaged ({len(summary.damaged)}): {names}", ""]
     lines += [
         "## mIoU",
         "",

@@ -28,6 +28,15 @@ Student-t confidence interval over a method's runs; one run has no interval):
 * **Class balance**: each class's share of the labelled pixels after the last
   mission (``pool_class_pixels``), and their entropy divided by log(number of
   classes): 1 is perfectly balanced, 0 is one class only.
+
+Damaged runs (not part of the definitions above): before anything is
+computed every complete run is read back whole (:meth:`RunData.check`:
+``run.json``, ``config.yaml``, ``metrics.jsonl`` and each committed mission's
+``path.json`` and ``maps.npz``). A run that does not read back is left out and
+named, once, through ``warn`` (the command line prints it as a warning); the
+other runs are summarised as if it were not complete. A matrix none of whose
+complete runs reads back is a ``UserError``. Nothing in a run directory is
+written: the summary goes into the matrix directory.
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -44,54 +53,165 @@ from typing import Any
 import numpy as np
 import yaml
 
-from novelmap.errors import UserError
+from novelmap.errors import DamagedRunError, UserError
 from novelmap.matrix import canonical, read_matrix_json, run_status
-from novelmap.results import RunStore, write_text
+from novelmap.results import CONFIG, METRICS, RunStore, write_text
 
 CONFIDENCE = 0.95
 ORACLE = "oracle"
+#: The status of a complete run that does not read back.
+DAMAGED = "damaged"
+
+Warn = Callable[[str], None]
+"""Told one line per damaged run (the ``DamagedRunError``'s), which is then left out."""
 
 
 # -- reading stored runs ---------------------------------------------------------------
 
 
+def damaged(run_dir: Path, name: str, problem: str) -> DamagedRunError:
+    """A ``DamagedRunError`` for what only the readers check, worded as ``RunStore``'s."""
+    return RunStore(run_dir).damaged(name, problem)
+
+
+def _is_cell(value: Any) -> bool:
+    return (
+        isinstance(value, list | tuple)
+        and len(value) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    )
+
+
 @dataclass
 class RunData:
-    """One run directory as the statistics see it (read lazily, never written)."""
+    """One run directory as the statistics see it (read lazily, never written).
+
+    Reading raises ``DamagedRunError`` for a file that does not read back;
+    :meth:`check` reads everything once so that the statistics never meet one.
+    """
 
     name: str
     run_dir: Path
     assignment: dict[str, Any] = field(default_factory=dict)
+    #: The ``DamagedRunError`` line once :meth:`check` found the run damaged.
+    damage: str | None = None
+    _paths: dict[int, dict[str, list]] = field(default_factory=dict, init=False, repr=False)
+    _novelty: dict[int, np.ndarray | None] = field(default_factory=dict, init=False, repr=False)
 
     @cached_property
+    def store(self) -> RunStore:
+        return RunStore(self.run_dir)
+
+    @property
     def status(self) -> str:
+        return DAMAGED if self.damage is not None else self._status
+
+    @cached_property
+    def _status(self) -> str:
         return run_status(self.run_dir)
 
     @cached_property
     def config(self) -> dict[str, Any]:
-        path = self.run_dir / "config.yaml"
-        return yaml.safe_load(path.read_text()) if path.is_file() else {}
+        path = self.run_dir / CONFIG
+        if not path.is_file():
+            return {}
+        try:
+            config = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except (yaml.YAMLError, UnicodeDecodeError):
+            raise damaged(self.run_dir, CONFIG, "not valid YAML") from None
+        if not isinstance(config, dict):
+            raise damaged(self.run_dir, CONFIG, "expected a mapping")
+        return config
 
     @cached_property
     def records(self) -> list[dict[str, Any]]:
-        return RunStore(self.run_dir).records()
+        return self.store.records()
 
     @property
     def planner(self) -> str:
         return str((self.config.get("planner") or {}).get("name", ""))
 
-    def collected(self, mission: int) -> list[tuple[int, int]]:
-        return [tuple(c) for c in RunStore(self.run_dir).read_path(mission)["collected"]]
+    def path(self, mission: int) -> dict[str, list]:
+        """``path.json`` of a committed mission: ``path`` (flown) and ``collected``."""
+        if mission not in self._paths:
+            self._paths[mission] = self.store.read_path(mission)
+        return self._paths[mission]
 
-    def maps_file(self, mission: int) -> Path:
-        return RunStore(self.run_dir).mission_dir(mission) / "maps.npz"
+    def collected(self, mission: int) -> list[tuple[int, int]]:
+        return [tuple(c) for c in self.path(mission)["collected"]]
+
+    def has_maps(self, mission: int) -> bool:
+        return self.store.has_maps(mission)
+
+    def maps(self, mission: int) -> dict[str, np.ndarray]:
+        """Every array of a committed mission's ``maps.npz``."""
+        return self.store.read_maps(mission)
 
     def cell_novelty(self, mission: int) -> np.ndarray | None:
-        path = self.maps_file(mission)
-        if not path.is_file():
-            return None
-        with np.load(path) as data:
-            return data["cell_novelty"].astype(np.float64) if "cell_novelty" in data.files else None
+        if mission not in self._novelty:
+            maps = self.maps(mission) if self.has_maps(mission) else {}
+            self._novelty[mission] = _novelty_of(maps)
+        return self._novelty[mission]
+
+    def check(self) -> None:
+        """Read back everything the summary and the report use; ``DamagedRunError`` if
+        anything does not: ``run.json``, ``config.yaml`` (there and a mapping),
+        ``metrics.jsonl`` (at least one record, each with its labelled images) and
+        every committed mission's ``path.json`` and ``maps.npz``. The maps must be there
+        when the config says ``output.save_maps: true`` (a resolved config always says
+        one or the other), or else when any mission of the run has them."""
+        self.store.run_info()
+        if not (self.run_dir / CONFIG).is_file():
+            raise damaged(self.run_dir, CONFIG, "missing")
+        if not self.records:
+            raise damaged(self.run_dir, METRICS, "no committed mission")
+        for i, record in enumerate(self.records, 1):
+            n = record.get("labelled_images")
+            if not isinstance(n, int | float) or isinstance(n, bool):
+                raise damaged(self.run_dir, f"{METRICS}:{i}", "no number of labelled images")
+        output = self.config.get("output")
+        if isinstance(output, dict) and isinstance(output.get("save_maps"), bool):
+            save_maps = output["save_maps"]
+        else:
+            save_maps = any(self.has_maps(r["mission"]) for r in self.records)
+        shape = None
+        for record in self.records:
+            mission = record["mission"]
+            if save_maps or self.has_maps(mission):
+                # read_maps reads every array: a truncated or corrupt file fails here.
+                self._novelty[mission] = _novelty_of(self.maps(mission))
+                if self._novelty[mission] is not None:
+                    shape = shape or self._novelty[mission].shape
+            path = self.path(mission)
+            cells = path["path"] + path["collected"]
+            if not all(_is_cell(c) for c in cells) or (
+                shape is not None
+                and not all(0 <= r < shape[0] and 0 <= c < shape[1] for r, c in cells)
+            ):
+                name = self.store.mission_dir(mission).relative_to(self.run_dir) / "path.json"
+                raise damaged(self.run_dir, str(name), "expected cells [row, col] on the grid")
+
+
+def _novelty_of(maps: dict[str, np.ndarray]) -> np.ndarray | None:
+    novelty = maps.get("cell_novelty")
+    return None if novelty is None else np.asarray(novelty, dtype=np.float64)
+
+
+def check_runs(runs: Sequence[RunData], warn: Warn | None = None) -> dict[str, str]:
+    """Check every complete run (:meth:`RunData.check`); the damaged ones are marked
+    (their status becomes ``damaged``), told to ``warn`` and returned by name."""
+    found: dict[str, str] = {}
+    for run in runs:
+        if run.status != "complete":
+            continue
+        try:
+            run.check()
+        except DamagedRunError as exc:
+            run.damage = exc.lines[0]
+            found[run.name] = run.damage
+            if warn is not None:
+                warn(run.damage)
+    return found
 
 
 def load_runs(matrix_dir: str | Path) -> tuple[dict[str, Any], list[RunData]]:
@@ -121,6 +241,7 @@ class Method:
     assignment: dict[str, Any]
     runs: list[RunData]  # complete runs
     incomplete: list[str]
+    damaged: list[str] = field(default_factory=list)  # complete but not readable
 
 
 def _short_keys(keys: Sequence[str]) -> dict[str, str]:
@@ -149,8 +270,12 @@ def group_methods(runs: Sequence[RunData]) -> list[Method]:
                 or "base"
             )
             methods[key] = Method(label, assignment, [], [])
-        target = methods[key].runs if run.status == "complete" else methods[key].incomplete
-        target.append(run if run.status == "complete" else run.name)
+        if run.status == "complete":
+            methods[key].runs.append(run)
+        elif run.status == DAMAGED:
+            methods[key].damaged.append(run.name)
+        else:
+            methods[key].incomplete.append(run.name)
     return list(methods.values())
 
 
@@ -279,6 +404,7 @@ class MethodSummary:
     assignment: dict[str, Any]
     n_runs: int
     incomplete: list[str]
+    damaged: list[str]
     miou: list[Interval | None]
     labelled: list[Interval | None]
     images_to_target: Interval | None
@@ -304,17 +430,41 @@ class Summary:
     replicate_keys: list[str]
     description: str = ""
     notes: list[str] = field(default_factory=list)
+    #: Damaged runs left out: name -> the ``DamagedRunError`` line.
+    damaged: dict[str, str] = field(default_factory=dict)
+    #: Every run of the matrix, checked (complete, damaged, incomplete).
+    runs: list[RunData] = field(default_factory=list)
 
 
-def summarize(matrix_dir: str | Path, target: float = 0.5) -> Summary:
-    """Compute every statistic of the module docstring for a matrix directory."""
+def check_target(target: float) -> None:
     if not 0.0 <= target <= 1.0:
         raise UserError(f"--target: expected an mIoU between 0 and 1, got {target}")
+
+
+def summarize(matrix_dir: str | Path, target: float = 0.5, warn: Warn | None = None) -> Summary:
+    """Compute every statistic of the module docstring for a matrix directory.
+
+    Damaged runs are told to ``warn`` and left out (see the module docstring).
+    """
+    check_target(target)
     meta, runs = load_runs(matrix_dir)
+    found = check_runs(runs, warn)
+    if not any(r.status == "complete" for r in runs):
+        if found:
+            raise UserError(
+                f"{matrix_dir}: nothing to summarize: all {len(found)} complete runs are "
+                "damaged and were left out"
+            )
+        raise UserError(f"{matrix_dir}: no complete run to summarize yet")
+    return summarize_runs(Path(matrix_dir), meta, runs, target)
+
+
+def summarize_runs(
+    directory: Path, meta: dict[str, Any], runs: list[RunData], target: float
+) -> Summary:
+    """The statistics of checked runs (:func:`check_runs`), at least one complete."""
     methods = group_methods(runs)
     complete = [r for m in methods for r in m.runs]
-    if not complete:
-        raise UserError(f"{matrix_dir}: no complete run to summarize yet")
     missions = max(len(r.records) for r in complete)
     span = common_range(complete)
     class_names = list(
@@ -336,7 +486,7 @@ def summarize(matrix_dir: str | Path, target: float = 0.5) -> Summary:
         notes.append("the runs share no range of labelled images: no AUC")
     replicate = sorted({k for r in runs for k in r.assignment if is_replicate_key(k)})
     return Summary(
-        Path(matrix_dir),
+        directory,
         target,
         summaries,
         missions,
@@ -345,6 +495,8 @@ def summarize(matrix_dir: str | Path, target: float = 0.5) -> Summary:
         replicate,
         meta.get("description") or "",
         notes,
+        {r.name: r.damage for r in runs if r.damage is not None},
+        list(runs),
     )
 
 
@@ -389,6 +541,7 @@ def _summarize_method(
         assignment=method.assignment,
         n_runs=len(runs),
         incomplete=method.incomplete,
+        damaged=method.damaged,
         miou=miou,
         labelled=labelled,
         images_to_target=mean_interval(to_target) if runs and reached == len(runs) else None,
@@ -436,6 +589,7 @@ def summary_rows(summary: Summary) -> list[dict[str, Any]]:
         row.update({k: _text(m.assignment[k]) if k in m.assignment else "" for k in keys})
         row["n_runs"] = m.n_runs
         row["n_incomplete"] = len(m.incomplete)
+        row["n_damaged"] = len(m.damaged)
         for k in range(summary.missions):
             row.update(_interval_columns(f"miou_m{k + 1}", m.miou[k]))
             row[f"labelled_m{k + 1}_mean"] = "" if m.labelled[k] is None else m.labelled[k].mean
@@ -550,6 +704,11 @@ def summary_markdown(summary: Summary) -> str:
     ]
     if incomplete:
         lines += [f"Left out, not complete ({len(incomplete)}): " + ", ".join(incomplete), ""]
+    if summary.damaged:
+        lines += [
+            f"Left out, damaged ({len(summary.damaged)}): " + ", ".join(summary.damaged),
+            "",
+        ]
     lines += [f"Note: {n}." for n in summary.notes] + ([""] if summary.notes else [])
     lines += markdown_tables(summary)
     lines += ["### Definitions", "", *_definitions(), ""]

@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 import novelmap
 from novelmap import hookspecs
+from novelmap.errors import UserError
 from novelmap.grid import straight_path
 from novelmap.interfaces import MapData, World, WorldSource
 from novelmap.registry import Registry
@@ -110,13 +111,14 @@ def write_run(
     its stored novelty map.
     """
     store = RunStore(run_dir)
-    store.begin(config, _digest(config), "test", fresh=False)
+    store.claim()
+    store.begin(config, _digest(config), "test")
     for k, record in enumerate(records):
         cells = [list(c) for c in (collected[k] if collected else [])]
         maps = None
         if cell_novelty is not None:
             maps = {"cell_novelty": np.asarray(cell_novelty[k], dtype=np.float32)}
-        store.write_mission(dict(record), cells, cells, maps)
+        store.commit_mission(dict(record), cells, cells, maps, _no_state)
     if complete:
         store.finish()
     return Path(run_dir)
@@ -159,6 +161,10 @@ def write_matrix(
     )
 
 
+def _no_state(directory: Path) -> None:
+    """Hand-made and fake runs keep no resume state."""
+
+
 def _digest(config: dict[str, Any]) -> str:
     data = {k: v for k, v in config.items() if k != "output"}
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:10]
@@ -167,24 +173,36 @@ def _digest(config: dict[str, Any]) -> str:
 # -- a fake run function ------------------------------------------------------------------
 
 
+#: ``fake_run`` fails at run time for this energy.
+UNLUCKY_ENERGY = 13
+
 PLANNER_SKILL = {"ipp": 0.1, "oracle": 0.15, "small_lawnmower": 0.0, "big_lawnmower": -0.05}
 
 
 def fake_run(config: dict[str, Any], run_dir: str) -> None:
     """Stands in for ``run_pipeline``: same files, metrics a pure function of the config.
 
-    It resumes after the missions already stored, like the real one, leaves a
-    line in ``calls.txt`` per call, prints a line and warns (for the log),
-    and raises the real ``UserError`` for a start cell outside the grid.
+    It claims and locks the directory and resumes after the missions already
+    stored, like the real one, leaves a line in ``calls.txt`` per call, prints
+    a line and warns (for the log), and raises a ``UserError`` at run time
+    for ``missions.energy: 13`` (what pre-flight checks cannot catch).
     """
-    import warnings
-
     store = RunStore(run_dir)
+    store.claim()  # like run_pipeline: the marker before anything else
     with open(Path(run_dir) / "calls.txt", "a") as fh:
         fh.write("call\n")
     if store.is_complete:
         return
-    store.begin(config, _digest(config), "test", fresh=False)
+    with store.locked():
+        _fake_missions(store, config)
+
+
+def _fake_missions(store: RunStore, config: dict[str, Any]) -> None:
+    import warnings
+
+    store.begin(config, _digest(config), "test")
+    if config["missions"].get("energy") == UNLUCKY_ENERGY:
+        raise UserError(f"fake failure at run time (energy {UNLUCKY_ENERGY})")
     world = config["world"]["params"]
     m = config["missions"]
     grid = (world["height"] // m["cell_size"], world["width"] // m["cell_size"])
@@ -227,7 +245,7 @@ def fake_run(config: dict[str, Any], run_dir: str) -> None:
             "cell_novelty": novelty.astype(np.float32),
             "patch_novelty": patches.astype(np.float16),
         }
-        store.write_mission(rec, [list(c) for c in path], [list(c) for c in new], maps)
+        store.commit_mission(rec, [list(c) for c in path], [list(c) for c in new], maps, _no_state)
     store.finish()
 
 

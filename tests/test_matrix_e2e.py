@@ -6,11 +6,11 @@ import json
 
 import pytest
 import yaml
+from support_worlds import write_png_header
 
-from novelmap.executors import FAILED, LOG
 from novelmap.experiments_cli import add_commands
 from novelmap.pipeline import run_pipeline
-from novelmap.results import RunStore
+from novelmap.results import FAILED, LOG, RunStore
 
 pytestmark = pytest.mark.slow
 
@@ -45,13 +45,24 @@ def _cli(*argv):
 def matrix(tmp_path_factory):
     root = tmp_path_factory.mktemp("e2e")
     path = root / "tiny.yaml"
+    write_png_header(root / "broken.png", 256, 256)
+    write_png_header(root / "broken_labels.png", 256, 256, colour_type=0)
+    broken = {
+        "name": "orthomosaic",
+        "params": {
+            "image": str(root / "broken.png"),
+            "labels": str(root / "broken_labels.png"),
+            "class_names": ["a", "b"],
+        },
+    }
     spec = {
         "description": "tiny end-to-end matrix",
         "base": TINY,
         "axes": {"planner.name": ["ipp", "small_lawnmower"], "seed": [0]},
         # Seed 1 is no value of the axis, so this becomes a run of its own, which
-        # fails at run time: its start cell is outside the 4 x 4 grid.
-        "include": [{"planner.name": "small_lawnmower", "seed": 1, "missions.start": [[9, 9]]}],
+        # fails at run time: its image has a valid PNG header but no decodable pixels,
+        # which only reading the pixels finds out.
+        "include": [{"planner.name": "small_lawnmower", "seed": 1, "world": broken}],
         "output": str(root / "out"),
     }
     path.write_text(yaml.safe_dump(spec))
@@ -68,8 +79,8 @@ def test_the_matrix_runs_and_records_the_failure(matrix):
     assert code == 3  # one run failed; the others ran
     runs = _runs(out)
     failed = [n for n, r in runs.items() if r["status"] == "failed"]
-    assert failed == [n for n in runs if "missions.start" in n]
-    assert "is outside the 4 x 4 grid" in (out / failed[0] / FAILED).read_text()
+    assert failed == [n for n in runs if "seed=1" in n]
+    assert "broken.png" in (out / failed[0] / FAILED).read_text()
     for name, run in runs.items():
         if run["status"] == "complete":
             records = RunStore(out / name).records()

@@ -10,7 +10,14 @@ import time
 from pathlib import Path
 
 import pytest
-from support_experiments import TINY_BASE, calls, fake_run, metrics_without_times, toy_registry
+from support_experiments import (
+    TINY_BASE,
+    UNLUCKY_ENERGY,
+    calls,
+    fake_run,
+    metrics_without_times,
+    toy_registry,
+)
 
 from novelmap.errors import UserError
 from novelmap.executors import FAILED, LocalExecutor
@@ -77,22 +84,19 @@ def test_resume_skips_complete_runs_and_redoes_a_killed_one(tmp_path):
 
 
 def test_a_failing_run_is_recorded_and_the_matrix_goes_on(tmp_path):
-    # An explicit start cell outside the 4 x 4 grid is a UserError only at run time.
-    matrix, runs = _runs(tmp_path, include=[{"seed": 1, "missions.start": [[9, 9]]}])
+    # fake_run fails at run time for this energy.
+    matrix, runs = _runs(tmp_path, include=[{"seed": 1, "missions.energy": UNLUCKY_ENERGY}])
     lines = []
     outcome = _run(matrix, runs, echo=lines.append)
     bad = [r.name for r in runs if r.assignment["seed"] == 1]
     assert sorted(outcome.failed) == sorted(bad)
-    assert (
-        outcome.errors[bad[0]]
-        == "UserError: missions.start: cell [9, 9] is outside the 4 x 4 grid of this world"
-    )
+    assert outcome.errors[bad[0]] == "UserError: fake failure at run time (energy 13)"
     for run in runs:
         if run.name in bad:
             trace = (run.run_dir / FAILED).read_text()
             assert (
                 trace.startswith("Traceback (most recent call last):")
-                and "outside the 4 x 4 grid" in trace
+                and "fake failure at run time" in trace
             )
             assert json.loads((run.run_dir / "run.json").read_text())["status"] == "failed"
         else:
@@ -100,14 +104,11 @@ def test_a_failing_run_is_recorded_and_the_matrix_goes_on(tmp_path):
     listing = json.loads((matrix.output / "matrix.json").read_text())
     assert sorted(r["name"] for r in listing["runs"] if r["status"] == "failed") == sorted(bad)
     assert lines[0] == f"4 runs: 2 complete, 2 failed; {lines[0].rsplit('; ', 1)[1]}"
-    assert (
-        f"  failed: {bad[0]}: UserError: missions.start: cell [9, 9] is outside the 4 x 4 grid of this world"
-        in lines
-    )
+    assert f"  failed: {bad[0]}: UserError: fake failure at run time (energy 13)" in lines
 
 
 def test_resume_redoes_a_failed_run(tmp_path):
-    matrix, runs = _runs(tmp_path, include=[{"seed": 1, "missions.start": [[9, 9]]}])
+    matrix, runs = _runs(tmp_path, include=[{"seed": 1, "missions.energy": UNLUCKY_ENERGY}])
     _run(matrix, runs)
     failed = next(r for r in runs if r.assignment["seed"] == 1)
     outcome = _run(matrix, runs, resume=True)
