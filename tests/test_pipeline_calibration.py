@@ -1,7 +1,8 @@
 """A calibration map of another size than the survey gets its own grid, and calibrates."""
 
 import numpy as np
-from support_worlds import write_png
+import scipy.io
+from support_worlds import rit18_arrays, write_png
 
 from novelmap.calibration import novelty_thresholds
 from novelmap.grid import Grid
@@ -48,3 +49,32 @@ def test_a_differently_sized_calibration_map_sets_alpha_and_beta(tmp_path):
     assert (record["alpha"], record["beta"]) == expected
     survey = est.score(np.zeros((16, 64, 64, 3), np.float32), list(Grid(4, 4, 64).cells()))
     assert expected != novelty_thresholds(survey.mean(axis=(1, 2)), (0.2, 0.9))
+
+
+def test_rit18_flights_of_different_sizes_calibrate_on_their_own_grid(tmp_path):
+    # As in RIT-18 itself, the two flights differ in size (here 192 x 256 and 256 x 128 px).
+    train_data, train_labels = rit18_arrays((192, 256), 0)
+    val_data, val_labels = rit18_arrays((256, 128), 1)
+    path = tmp_path / "flights.mat"
+    scipy.io.savemat(
+        str(path),
+        {
+            "train_data": train_data,
+            "train_labels": train_labels,
+            "val_data": val_data,
+            "val_labels": val_labels,
+        },
+    )
+    config = {
+        "world": {"name": "rit18", "params": {"path": str(path), "bands": [1, 2, 3]}},
+        "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
+        "novelty": {"name": "random", "params": {"length_scale": 0.5}},
+        "missions": {"count": 1, "energy": 4, "cell_size": 64},
+        "threads": 1,
+    }
+    record = run_pipeline(config, out=tmp_path / "run").records[0]
+    assert record["calibration"] == "calibration map (128 x 256 px, 2 x 4 cells)"
+    est = RandomNovelty(length_scale=0.5).fit(None, None, grid=Grid(3, 4, 64), seed=0)
+    cells = list(Grid(4, 2, 64).cells())
+    heat = est.score(np.zeros((len(cells), 64, 64, 3), np.float32), cells)
+    assert (record["alpha"], record["beta"]) == novelty_thresholds(heat.mean(axis=(1, 2)))

@@ -22,6 +22,8 @@ One of the two flights is the survey and the other the calibration map.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Literal
 
@@ -166,21 +168,27 @@ def _read_v5(path: Path, names: list[str]) -> dict[str, np.ndarray]:
     return {name: data[name] for name in names}
 
 
-def _read_v73(path: Path, names: list[str]) -> dict[str, np.ndarray]:
-    import h5py
-
+@contextmanager
+def _hdf5_errors(path: Path) -> Iterator[None]:
+    """Whatever h5py raises on a broken file becomes one line naming it."""
     try:
-        with h5py.File(path, "r") as f:
-            found = {k for k in f if isinstance(f[k], h5py.Dataset)}
-            _check_variables(path, names, found)
-            # h5py sees MATLAB's column-major arrays with their axes reversed.
-            return {name: np.ascontiguousarray(f[name][()].T) for name in names}
+        yield
     except UserError:
         raise
     except Exception as exc:
         raise UserError(
             f"rit18: cannot read {path} as a MATLAB v7.3 (HDF5) file ({type(exc).__name__}: {exc})"
         ) from exc
+
+
+def _read_v73(path: Path, names: list[str]) -> dict[str, np.ndarray]:
+    import h5py
+
+    with _hdf5_errors(path), h5py.File(path, "r") as f:
+        found = {k for k in f if isinstance(f[k], h5py.Dataset)}
+        _check_variables(path, names, found)
+        # h5py sees MATLAB's column-major arrays with their axes reversed.
+        return {name: np.ascontiguousarray(f[name][()].T) for name in names}
 
 
 #: MATLAB classes as ``scipy.io.whosmat`` names them -> the dtype ``loadmat`` returns.
@@ -214,19 +222,10 @@ def _headers_v73(path: Path, names: list[str]) -> dict[str, tuple[tuple[int, ...
     """Shapes (MATLAB's axis order) and dtypes of the HDF5 datasets ``names``."""
     import h5py
 
-    try:
-        with h5py.File(path, "r") as f:
-            found = {k for k in f if isinstance(f[k], h5py.Dataset)}
-            _check_variables(path, names, found)
-            return {
-                name: (tuple(int(n) for n in f[name].shape[::-1]), f[name].dtype) for name in names
-            }
-    except UserError:
-        raise
-    except Exception as exc:
-        raise UserError(
-            f"rit18: cannot read {path} as a MATLAB v7.3 (HDF5) file ({type(exc).__name__}: {exc})"
-        ) from exc
+    with _hdf5_errors(path), h5py.File(path, "r") as f:
+        found = {k for k in f if isinstance(f[k], h5py.Dataset)}
+        _check_variables(path, names, found)
+        return {name: (tuple(int(n) for n in f[name].shape[::-1]), f[name].dtype) for name in names}
 
 
 def _check_variables(path: Path, names: list[str], found: set[str]) -> None:
