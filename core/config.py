@@ -33,6 +33,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PrivateAttr,
     ValidationError,
     ValidationInfo,
     field_validator,
@@ -68,6 +69,10 @@ class _Strict(BaseModel):
 class PluginRef(_Strict):
     name: str = Field(description="registered plugin name (see `novelmap plugins`)")
     params: dict[str, Any] = Field(default_factory=dict, description="the plugin's parameters")
+    #: The params that differ from the plugin's defaults, set by validation: the
+    #: config hash covers only these, so a new parameter whose default keeps the
+    #: old behaviour leaves existing run directories valid.
+    _set_params: dict[str, Any] | None = PrivateAttr(default=None)
 
 
 class MissionsConfig(_Strict):
@@ -209,9 +214,19 @@ class PipelineConfig(_Strict):
         return self.model_dump(mode="json")
 
     def config_hash(self) -> str:
-        """Short hash of everything that changes results (not the output section)."""
-        data = self.to_dict()
-        data.pop("output")
+        """Short hash of everything that changes results (not the output section).
+
+        Values equal to their defaults are left out, so adding a parameter (or a
+        key) whose default keeps the old behaviour does not change the hash;
+        changing a default does not change it either, which is why a default
+        that changes results is a change to note in the results it affects.
+        """
+        data = self.model_dump(mode="json", exclude_defaults=True)
+        data.pop("output", None)
+        for section in SECTION_KINDS:
+            ref: PluginRef = getattr(self, section)
+            params = ref.params if ref._set_params is None else ref._set_params
+            data[section] = {"name": ref.name, "params": params}
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:10]
 
@@ -318,6 +333,7 @@ def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
             errors.extend(problems)
         else:
             ref.params = params.model_dump(mode="json")
+            ref._set_params = params.model_dump(mode="json", exclude_defaults=True)
     try:
         registry.get(
             "planner", cut(config.missions.bootstrap_planner), where="missions.bootstrap_planner"

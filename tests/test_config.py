@@ -20,7 +20,7 @@ BAD = [
     (
         {"novelty": {"name": "knnn"}},
         "novelty.name: unknown novelty plugin 'knnn'; did you mean 'knn'? "
-        "(registered: flow, knn, random, softmax)",
+        "(registered: flow, knn, mc_dropout, random, softmax)",
     ),
     (
         {"novelty": {"name": "knn", "params": {"k": 0}}},
@@ -136,3 +136,41 @@ def test_config_hash_ignores_the_output_section():
     b = load_config({"output": {"dir": "b"}})
     c = load_config({"seed": 1})
     assert a.config_hash() == b.config_hash() != c.config_hash()
+
+
+def test_config_hash_covers_only_values_that_differ_from_their_defaults():
+    default = load_config({}).config_hash()
+    epochs = load_config({}).segmenter.params["epochs"]
+    assert load_config({"segmenter": {"params": {"epochs": epochs}}}).config_hash() == default
+    assert load_config({"missions": {"count": 5}}).config_hash() == default
+    assert load_config({"segmenter": {"params": {"epochs": epochs + 1}}}).config_hash() != default
+
+
+def test_a_new_parameter_with_a_default_keeps_the_config_hash():
+    from pydantic import BaseModel, ConfigDict
+
+    from novelmap import hookimpl
+    from novelmap.registry import Registry, make_plugin_manager
+
+    class Old(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        gain: float = 1.0
+
+    class New(Old):
+        bonus: int = 0  # added in a later release; 0 keeps the old behaviour
+
+    def registry(params):
+        class Plugin:
+            @hookimpl
+            def novelmap_register_planners(self, register):
+                register("mine", object, params, "test planner")
+
+        pm, provided = make_plugin_manager(autoload=False)
+        pm.register(Plugin(), name="mine")
+        return Registry(pm, provided)
+
+    config = {"planner": {"name": "mine", "params": {"gain": 2.0}}}
+    old = load_config(config, registry=registry(Old)).config_hash()
+    assert load_config(config, registry=registry(New)).config_hash() == old
+    config["planner"]["params"]["bonus"] = 1
+    assert load_config(config, registry=registry(New)).config_hash() != old
