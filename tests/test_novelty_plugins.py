@@ -1,4 +1,4 @@
-"""The four novelty plugins register through the hook with well-formed params."""
+"""The built-in novelty plugins register through the hook with well-formed params."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ PLUGINS = {
     "flow": "novelmap_novelty_flow.plugin",
     "softmax": "novelmap_novelty_softmax.plugin",
     "random": "novelmap_novelty_random.plugin",
+    "mc_dropout": "novelmap_novelty_mc_dropout.plugin",
 }
 
 

@@ -24,11 +24,17 @@ alongside the logits, so one pass yields both.
 Weights are created on the ``meta`` device and initialised from a
 ``torch.Generator`` by ``init_weights``: building a network never touches
 torch's global random state.
+
+Two splits of the forward pass serve the segmenter: ``forward_front`` /
+``forward_back`` run the stages up to a freeze boundary and the rest (a
+frozen front's output can then be cached), and ``forward_samples`` runs the
+deterministic part once and fc7 onwards once per pair of dropout masks
+(Monte-Carlo dropout at scoring time).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 
 import torch
 import torch.nn.functional as F
@@ -56,6 +62,39 @@ def _layer_table() -> dict[str, int]:
 #: Stride of every named layer with respect to the input, in forward order.
 LAYER_STRIDES: dict[str, int] = _layer_table()
 LAYER_NAMES: tuple[str, ...] = tuple(LAYER_STRIDES)
+#: The encoder's stages in forward order (the keys of ``FCN8s.stages``).
+STAGE_NAMES: tuple[str, ...] = LAYER_NAMES
+#: The 13 convolutions, ``conv1_1`` .. ``conv5_3``.
+CONV_NAMES: tuple[str, ...] = tuple(n for n in LAYER_NAMES if n.startswith("conv"))
+#: Encoder outputs the head's skip connections read.
+SKIP_LAYERS: frozenset[str] = frozenset({"pool3", "pool4"})
+
+
+def freeze_boundary(freeze: str) -> str | None:
+    """The last encoder stage a ``freeze`` setting keeps fixed, or ``None``.
+
+    ``"none"`` freezes nothing; ``"encoder"`` all 13 convolutions;
+    ``"up_to:LAYER"`` ``conv1_1`` through the convolution ``LAYER``. The
+    parameter-free max-pool right after the last frozen convolution belongs
+    to the frozen part too (``up_to:conv3_3`` ends at ``pool3``), so that a
+    cache of its output holds a quarter of the values. ``ValueError`` on any
+    other setting.
+    """
+    if freeze == "none":
+        return None
+    if freeze == "encoder":
+        layer = CONV_NAMES[-1]
+    elif freeze.startswith("up_to:") and freeze[len("up_to:") :] in CONV_NAMES:
+        layer = freeze[len("up_to:") :]
+    else:
+        raise ValueError(
+            f"expected 'none', 'encoder' or 'up_to:LAYER' with LAYER one of "
+            f"{', '.join(CONV_NAMES)}, got {freeze!r}"
+        )
+    following = STAGE_NAMES.index(layer) + 1
+    if following < len(STAGE_NAMES) and STAGE_NAMES[following].startswith("pool"):
+        return STAGE_NAMES[following]
+    return layer
 
 
 def scaled_channels(channels: int, width: float) -> int:
@@ -96,7 +135,10 @@ class GeneratorDropout(nn.Module):
             return x
         if self.generator is None:
             raise RuntimeError("GeneratorDropout in training mode needs a generator")
-        keep = torch.rand(x.shape, generator=self.generator, device=x.device) >= self.p
+        # Drawn where the generator lives (the CPU's), so a seed gives the same
+        # masks on every device; moved to the activations' device if that differs.
+        keep = torch.rand(x.shape, generator=self.generator, device=self.generator.device)
+        keep = (keep >= self.p).to(x.device)
         return x * keep / (1.0 - self.p)
 
     def extra_repr(self) -> str:
@@ -237,19 +279,106 @@ class FCN8s(nn.Module):
         if x.shape[-2] % OUTPUT_STRIDE or x.shape[-1] % OUTPUT_STRIDE:
             raise ValueError(f"input size {tuple(x.shape[-2:])} is not a multiple of 32")
         out: dict[str, torch.Tensor] = {}
-        for name, stage in self.stages.items():
-            x = stage(x)
-            if name in wanted:
+        carried = self._run_stages({"x": x}, STAGE_NAMES, wanted, out)
+        return self._head(carried["x"], carried["pool3"], carried["pool4"]), out
+
+    def _run_stages(
+        self,
+        carried: dict[str, torch.Tensor],
+        names: Iterable[str],
+        wanted: set[str] = frozenset(),
+        out: dict[str, torch.Tensor] | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """Run the stages ``names`` (consecutive, in order) on ``carried["x"]``.
+
+        Returns ``carried`` with ``x`` replaced by the last stage's output and
+        ``pool3``/``pool4`` added once they are computed (the skips need
+        them); layers in ``wanted`` are also put into ``out``.
+        """
+        carried = dict(carried)
+        x = carried["x"]
+        for name in names:
+            x = self.stages[name](x)
+            if out is not None and name in wanted:
                 out[name] = x
-            if name == "pool3":
-                pool3 = x
-            elif name == "pool4":
-                pool4 = x
+            if name in SKIP_LAYERS:
+                carried[name] = x
+        carried["x"] = x
+        return carried
+
+    def _head(self, x: torch.Tensor, pool3: torch.Tensor, pool4: torch.Tensor) -> torch.Tensor:
+        """fc6, fc7 (with their dropout) and the three score layers, upsampled to the input."""
         x = self.drop6(self.fc6(x))
         x = self.drop7(F.relu(self.fc7(x)))
         scores = self.up2_fr(self.score_fr(x)) + self.score_pool4(pool4)
         scores = self.up2_pool4(scores) + self.score_pool3(pool3)
-        return self.up8(scores), out
+        return self.up8(scores)
+
+    # -- a frozen front part ------------------------------------------------
+    def frozen_modules(self, boundary: str | None) -> list[nn.Module]:
+        """The stages up to and including ``boundary`` (none for ``None``)."""
+        if boundary is None:
+            return []
+        return [self.stages[n] for n in STAGE_NAMES[: STAGE_NAMES.index(boundary) + 1]]
+
+    def forward_front(self, x: torch.Tensor, boundary: str) -> dict[str, torch.Tensor]:
+        """The stages up to and including ``boundary``: ``{"x": output}``, plus
+        ``pool3``/``pool4`` where they lie inside. ``forward_back`` continues."""
+        return self._run_stages({"x": x}, STAGE_NAMES[: STAGE_NAMES.index(boundary) + 1])
+
+    def forward_back(self, carried: dict[str, torch.Tensor], boundary: str) -> torch.Tensor:
+        """The logits from ``forward_front``'s output: the stages after
+        ``boundary`` and the head. ``forward_back(forward_front(x, b), b)`` is
+        ``forward(x)[0]``."""
+        carried = self._run_stages(carried, STAGE_NAMES[STAGE_NAMES.index(boundary) + 1 :])
+        return self._head(carried["x"], carried["pool3"], carried["pool4"])
+
+    # -- Monte-Carlo dropout ------------------------------------------------
+    def dropout_masks(
+        self, samples: int, shape: tuple[int, ...], generator: torch.Generator
+    ) -> list[tuple[torch.Tensor | None, torch.Tensor | None]]:
+        """``samples`` pairs of boolean keep masks ``(1, *shape)`` for drop6 and
+        drop7 (``None`` where ``p == 0``), drawn from ``generator`` in the order
+        sample 1 drop6, sample 1 drop7, sample 2 drop6, ... ``shape`` is
+        fc6's output ``(C, h, w)``; fc7's is the same."""
+        masks = []
+        for _ in range(samples):
+            pair = []
+            for drop in self.dropouts:
+                if drop.p == 0.0:
+                    pair.append(None)
+                    continue
+                keep = torch.rand((1, *shape), generator=generator, device=generator.device)
+                pair.append(keep >= drop.p)
+            masks.append(tuple(pair))
+        return masks
+
+    def forward_samples(
+        self, x: torch.Tensor, masks: list[tuple[torch.Tensor | None, torch.Tensor | None]]
+    ) -> Iterator[torch.Tensor]:
+        """Logits ``(N, K, H, W)`` of ``x``, once per mask pair of ``dropout_masks``.
+
+        Everything before drop6 (the encoder, fc6, and the pool3/pool4 score
+        skips) does not depend on the masks and runs once; only fc7 on, per
+        sample. Call it in eval mode: batch norm then uses its running
+        statistics, and the masks are the only randomness. The masks, broadcast
+        over the batch, are the same thinned network for every image, so an
+        image's logits do not depend on the batch it is in.
+        """
+        carried = self._run_stages({"x": x}, STAGE_NAMES)
+        h6 = self.fc6(carried["x"])
+        skip4 = self.score_pool4(carried["pool4"])
+        skip3 = self.score_pool3(carried["pool3"])
+        p6, p7 = self.drop6.p, self.drop7.p
+        for m6, m7 in masks:
+            # As GeneratorDropout applies them: x * keep / (1 - p).
+            h = h6 if m6 is None else h6 * m6.to(h6.device) / (1.0 - p6)
+            h = F.relu(self.fc7(h))
+            if m7 is not None:
+                h = h * m7.to(h.device) / (1.0 - p7)
+            scores = self.up2_fr(self.score_fr(h)) + skip4
+            scores = self.up2_pool4(scores) + skip3
+            yield self.up8(scores)
 
     def encode(self, x: torch.Tensor, layer: str) -> torch.Tensor:
         """The named layer's activations, stopping the forward pass there."""

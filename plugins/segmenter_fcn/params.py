@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from novelmap_segmenter_fcn.network import LAYER_NAMES
+from novelmap.device import DEVICE_NAMES
+from novelmap_segmenter_fcn.network import LAYER_NAMES, freeze_boundary
 
 LayerName = Literal[LAYER_NAMES]  # type: ignore[valid-type]
+DeviceName = Literal[DEVICE_NAMES]  # type: ignore[valid-type]
 
 
 class FCNParams(BaseModel):
@@ -27,6 +30,22 @@ class FCNParams(BaseModel):
     )
     embedding_layer: LayerName = Field(
         "conv1_2", description="layer whose post-ReLU activations embed() returns by default"
+    )
+    pretrained: str | None = Field(
+        None,
+        description="torchvision VGG-16 (batch_norm false) or VGG-16-BN (true) state dict file "
+        "loaded into the encoder at every fresh fit; needs width 1.0; null = from scratch",
+    )
+    freeze: str = Field(
+        "none",
+        description="encoder layers fit leaves unchanged (batch norm in eval mode): none, "
+        "encoder, or up_to:LAYER (conv1_1 .. conv5_3)",
+    )
+    feature_cache_mb: int = Field(
+        1024,
+        ge=0,
+        description="with freeze: MiB of frozen-layer outputs kept across fits, per cell and "
+        "dihedral variant (0: recompute them every step)",
     )
     # -- training -----------------------------------------------------------
     optimizer: Literal["adam", "sgd"] = Field("adam", description="optimiser")
@@ -53,4 +72,29 @@ class FCNParams(BaseModel):
     threads: int | None = Field(
         None, ge=1, description="torch CPU threads during fit/predict (None: torch's default)"
     )
+    device: DeviceName = Field(
+        "auto", description="torch device for fit/predict: auto = cuda, else mps, else cpu"
+    )
     predict_batch_size: int = Field(32, ge=1, description="cells per forward pass when predicting")
+
+    @field_validator("freeze")
+    @classmethod
+    def _known_freeze(cls, value: str) -> str:
+        freeze_boundary(value)  # its ValueError names what is expected
+        return value
+
+    @field_validator("pretrained")
+    @classmethod
+    def _existing_file(cls, value: str | None) -> str | None:
+        if value is not None and not os.path.isfile(value):
+            what = "is a directory" if os.path.isdir(value) else "does not exist"
+            raise ValueError(f"pretrained weights file {value!r} {what}")
+        return value
+
+    @model_validator(mode="after")
+    def _pretrained_needs_full_width(self) -> FCNParams:
+        if self.pretrained is not None and self.width != 1.0:
+            raise ValueError(
+                f"pretrained weights need width 1.0 (VGG-16's channels), got width {self.width}"
+            )
+        return self

@@ -5,8 +5,10 @@ Data handling, in order:
 * Images arrive as float32 ``(N, H, W, C)`` in ``[0, 1]``. Each band is
   normalised with the mean and standard deviation of all pixels of the pool
   given to ``fit`` (stored with the model and in checkpoints); a warm-started
-  ``fit`` keeps the statistics of the first one, so the weights it continues
-  from keep seeing the inputs they were trained on.
+  ``fit``, and any ``fit`` with a frozen encoder, keeps the statistics of the
+  first one, so the weights it continues from (or keeps) see the inputs they
+  were trained on. Pretrained weights see the pool's standardisation too, not
+  ImageNet's: both give zero-mean, unit-variance bands.
 * Images are padded at the bottom and right to a multiple of 32 by edge
   replication (labels with the ignore index), and outputs are cropped back.
 * ``embed`` returns post-ReLU activations (``conv1_2`` by default; the paper
@@ -21,23 +23,48 @@ SGD; at most ``epochs`` passes and ``max_steps`` steps. With ``val_fraction >
 epochs without a lower validation loss, and the weights of the best epoch are
 kept. Every random draw (initialisation, split, shuffling, augmentation,
 dropout) comes from one ``torch.Generator`` seeded with ``fit``'s ``seed``.
+
+Pretrained encoder (``pretrained``): a torchvision VGG-16 or VGG-16-BN state
+dict, mapped by hand onto the 13 convolutions at every fresh fit (rules in
+``novelmap_segmenter_fcn.pretrained``); the head starts from the seed.
+
+Frozen encoder (``freeze``: ``encoder`` or ``up_to:LAYER``): the frozen
+stages get ``requires_grad = False``, stay out of the optimiser and in eval
+mode (their batch norm keeps its running statistics). Their outputs for each
+training cell and each dihedral variant augmentation draws are computed once
+and reused across epochs and retrains, up to ``feature_cache_mb``
+(``novelmap_segmenter_fcn.frozen``); results are bit for bit the same with
+and without the cache.
+
+Device (``device``): ``novelmap.device.resolve_device`` picks it (``auto``:
+cuda, else mps, else cpu). Random draws stay on the CPU generator, so masks
+and shuffles are the same on every device; kernels may still round
+differently there. Everything returned is numpy on the CPU.
+
+Monte-Carlo dropout: ``predict_proba_samples`` and ``predict_proba_moments``
+run stochastic passes with the fc6/fc7 dropout active and everything else in
+eval mode, for the ``mc_dropout`` novelty estimator.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pickle
 import warnings
 import zipfile
+from collections.abc import Iterator
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from pydantic import ValidationError
 
+from novelmap.device import resolve_device
 from novelmap.errors import UserError
 from novelmap.interfaces import EpochCallback, Segmenter
+from novelmap_segmenter_fcn.frozen import FrozenFeatures, input_key, weights_fingerprint
 from novelmap_segmenter_fcn.network import (
     LAYER_NAMES,
     LAYER_STRIDES,
@@ -45,13 +72,17 @@ from novelmap_segmenter_fcn.network import (
     FCN8s,
     build_fcn8s,
     empty_fcn8s,
+    freeze_boundary,
 )
 from novelmap_segmenter_fcn.params import FCNParams
+from novelmap_segmenter_fcn.pretrained import load_into, map_encoder, read_state_dict
 from novelmap_segmenter_fcn.training import (
+    apply_symmetry,
     augment_batch,
     band_statistics,
     check_images,
     check_labels,
+    draw_symmetries,
     inverse_frequency_weights,
     pad_labels,
     pad_to_multiple,
@@ -73,7 +104,9 @@ class FCNSegmenter(Segmenter):
     ``n_classes_``, ``ignore_index_``, ``band_mean_`` and ``band_std_``
     (float32 ``(C,)``), ``history_`` (one dict per epoch: ``epoch``, ``loss``,
     ``val_loss``, ``steps``), ``best_epoch_`` and ``val_indices_`` (the pool
-    indices held out by the last ``fit``).
+    indices held out by the last ``fit``), ``device_`` (the ``torch.device``
+    the network is on) and, with ``freeze``, ``feature_cache_info_`` (the last
+    fit's cache ``hits``, ``misses``, ``entries`` and ``mib``).
     """
 
     default_layer = "conv1_2"
@@ -98,7 +131,11 @@ class FCNSegmenter(Segmenter):
         val_fraction: float = 0.1,
         patience: int = 5,
         warm_start: bool = False,
+        pretrained: str | None = None,
+        freeze: str = "none",
+        feature_cache_mb: int = 1024,
         threads: int | None = None,
+        device: str = "auto",
         predict_batch_size: int = 32,
     ) -> None:
         self.width = width
@@ -118,10 +155,16 @@ class FCNSegmenter(Segmenter):
         self.val_fraction = val_fraction
         self.patience = patience
         self.warm_start = warm_start
+        self.pretrained = pretrained
+        self.freeze = freeze
+        self.feature_cache_mb = feature_cache_mb
         self.threads = threads
+        self.device = device
         self.predict_batch_size = predict_batch_size
         # The interface's name for the layer embed() uses by default.
         self.default_layer = embedding_layer
+        # An explicit device this machine lacks is refused when the plugin is built.
+        resolve_device(device, "fcn segmenter")
 
     # -- parameters ---------------------------------------------------------
     def get_params(self) -> dict:
@@ -145,6 +188,32 @@ class FCNSegmenter(Segmenter):
     def _architecture(self) -> dict:
         return {name: getattr(self, name) for name in ARCHITECTURE_PARAMS}
 
+    def _freeze_boundary(self) -> str | None:
+        try:
+            return freeze_boundary(self.freeze)
+        except ValueError as exc:
+            raise UserError(f"FCNSegmenter: freeze: {exc}") from None
+
+    def _pretrained_encoder(self, in_channels: int) -> dict[str, torch.Tensor]:
+        """The encoder tensors of ``pretrained`` for this band count, read once per
+        path and kept (``pretrained_encoder_``), so that a retrain does not read
+        the file again."""
+        if self.width != 1.0:
+            raise UserError(
+                f"FCNSegmenter: pretrained weights need width 1.0 (VGG-16's channels), "
+                f"got width {self.width}"
+            )
+        key = (os.fspath(self.pretrained), in_channels, bool(self.batch_norm))
+        kept = getattr(self, "pretrained_encoder_", None)
+        if kept is not None and kept[0] == key:
+            return kept[1]
+        state = read_state_dict(key[0])
+        net = empty_fcn8s(in_channels, 2, **self._architecture())
+        mapped = map_encoder(state, net, key[0])
+        del state, net
+        self.pretrained_encoder_ = (key, mapped)
+        return mapped
+
     # -- training -----------------------------------------------------------
     def fit(
         self,
@@ -164,6 +233,14 @@ class FCNSegmenter(Segmenter):
         and class counts. ``on_epoch(epoch, loss)`` gets the 1-based epoch and
         the mean training loss of its batches. The validation split, shuffling,
         augmentation and dropout all draw from the same ``seed``.
+
+        With ``pretrained`` a fresh network's encoder is then overwritten with
+        the file's weights (the head keeps the seed's initialisation). With
+        ``freeze`` the frozen layers get ``requires_grad = False``, are left out
+        of the optimiser and stay in eval mode; the band statistics of the
+        first fit are kept (as with ``warm_start``), so the frozen layers keep
+        seeing inputs normalised the same way and their outputs can be reused
+        from one fit to the next (see ``novelmap_segmenter_fcn.frozen``).
         """
         images = check_images(images, "FCNSegmenter.fit")
         labels = check_labels(labels, images, n_classes, ignore_index, "FCNSegmenter.fit")
@@ -177,19 +254,33 @@ class FCNSegmenter(Segmenter):
                 f"{self.n_classes_} classes, the new pool {images.shape[3]} bands and "
                 f"{n_classes} classes"
             )
-        with torch_runtime(self.threads, deterministic=True):
+        boundary = self._freeze_boundary()
+        device = resolve_device(self.device, "fcn segmenter")
+        pretrained = None
+        if self.pretrained is not None and not warm:
+            pretrained = self._pretrained_encoder(images.shape[3])
+        with torch_runtime(self.threads, deterministic=True), _quiet_on(device):
             if not warm:
-                self.band_mean_, self.band_std_ = band_statistics(images)
+                keep_statistics = (
+                    boundary is not None and self.is_fitted and self.in_channels_ == images.shape[3]
+                )
+                if not keep_statistics:
+                    self.band_mean_, self.band_std_ = band_statistics(images)
                 self.network_ = build_fcn8s(
                     images.shape[3], n_classes, generator, **self._architecture()
                 )
+                if pretrained is not None:
+                    load_into(self.network_, pretrained)
                 self.in_channels_, self.n_classes_ = images.shape[3], n_classes
+            self.network_.to(device)
+            self.device_ = device
+            self._apply_freeze(self.network_, boundary)
             self.ignore_index_ = ignore_index
             weights = None
             if self.class_weights == "inverse_frequency":
                 weights = torch.from_numpy(
                     inverse_frequency_weights(labels, n_classes, ignore_index)
-                )
+                ).to(device)
             x = pad_to_multiple(
                 to_network_input(images, self.band_mean_, self.band_std_), OUTPUT_STRIDE
             )
@@ -200,15 +291,60 @@ class FCNSegmenter(Segmenter):
                 # without early stopping.
                 train_idx, val_idx = np.arange(len(images)), val_idx[:0]
             self.val_indices_ = val_idx
-            self._train(x, y, train_idx, val_idx, weights, generator, on_epoch)
+            self._frozen = None
+            if boundary is not None:
+                self._frozen = self._prepare_frozen(x, boundary)
+            try:
+                self._train(x, y, train_idx, val_idx, weights, generator, on_epoch)
+            finally:
+                if self._frozen is not None:
+                    cache = self._frozen["cache"]
+                    self.feature_cache_info_ = {
+                        "hits": cache.hits,
+                        "misses": cache.misses,
+                        "entries": len(cache.entries),
+                        "mib": cache.nbytes / 2**20,
+                    }
+                self._frozen = None
         return self
 
+    @staticmethod
+    def _apply_freeze(net: FCN8s, boundary: str | None) -> None:
+        """``requires_grad`` off for the stages up to ``boundary``, on for the rest."""
+        frozen = {id(p) for m in net.frozen_modules(boundary) for p in m.parameters()}
+        for param in net.parameters():
+            param.requires_grad_(id(param) not in frozen)
+
+    def _prepare_frozen(self, x: torch.Tensor, boundary: str) -> dict:
+        """This fit's view of the frozen-feature cache: per-cell keys, the limit."""
+        cache = getattr(self, "_feature_cache", None)
+        if cache is None:
+            cache = self._feature_cache = FrozenFeatures()
+        cache.prepare(weights_fingerprint(self.network_, boundary, self.device_))
+        return {
+            "cache": cache,
+            "boundary": boundary,
+            "keys": [input_key(xi) for xi in x],
+            "limit": int(self.feature_cache_mb) * 2**20,
+        }
+
+    def _frozen_logits(self, x: torch.Tensor, batch: np.ndarray, codes: list[int]) -> torch.Tensor:
+        """Logits of cells ``batch`` under symmetries ``codes``: the frozen front from
+        the cache (or computed cell by cell), the rest of the network on them."""
+        f = self._frozen
+        front = f["cache"].batch(
+            self.network_, f["boundary"], x, batch, codes, f["keys"], self.device_, f["limit"]
+        )
+        return self.network_.forward_back(front, f["boundary"])
+
     def _make_optimizer(self, net: FCN8s) -> torch.optim.Optimizer:
+        # Frozen parameters are left out: neither the step nor weight decay touches them.
+        params = [p for p in net.parameters() if p.requires_grad]
         if self.optimizer == "adam":
-            return torch.optim.Adam(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+            return torch.optim.Adam(params, lr=self.lr, weight_decay=self.weight_decay)
         if self.optimizer == "sgd":
             return torch.optim.SGD(
-                net.parameters(), lr=self.lr, momentum=self.momentum, weight_decay=self.weight_decay
+                params, lr=self.lr, momentum=self.momentum, weight_decay=self.weight_decay
             )
         raise UserError(f"FCNSegmenter: optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
 
@@ -233,18 +369,38 @@ class FCNSegmenter(Segmenter):
         self.history_: list[dict] = []
         best_loss, best_state, self.best_epoch_ = math.inf, None, None
         stale, steps = 0, 0
+        device = self.device_
+        frozen = self._frozen
+        square = x.shape[-1] == x.shape[-2]
         net.set_generator(generator)
         try:
             for epoch in range(1, self.epochs + 1):
                 net.train()
+                for module in net.frozen_modules(frozen and frozen["boundary"]):
+                    module.eval()  # frozen batch norm keeps its running statistics
                 losses = []
                 for batch in self._batches(train_idx, generator):
-                    xb, yb = x[batch], y[batch]
-                    if self.augment:
-                        xb, yb = augment_batch(xb, yb, generator)
+                    if frozen is None:
+                        xb, yb = x[batch], y[batch]
+                        if self.augment:
+                            xb, yb = augment_batch(xb, yb, generator)
+                    else:
+                        yb = y[batch]
+                        codes = draw_symmetries(yb, generator) if self.augment else [0] * len(batch)
+                        if self.augment:
+                            yb = torch.stack(
+                                [
+                                    apply_symmetry(t, c, square)
+                                    for t, c in zip(yb, codes, strict=True)
+                                ]
+                            )
                     if not (yb != ignore).any():
                         continue  # an all-unlabelled batch has no loss to descend
-                    logits, _ = net(xb)
+                    yb = yb.to(device)
+                    if frozen is None:
+                        logits, _ = net(xb.to(device))
+                    else:
+                        logits = self._frozen_logits(x, batch, codes)
                     loss = F.cross_entropy(logits, yb, weight=weights, ignore_index=ignore)
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
@@ -288,8 +444,11 @@ class FCNSegmenter(Segmenter):
         total, norm = 0.0, 0.0
         for start in range(0, len(indices), self.predict_batch_size):
             batch = indices[start : start + self.predict_batch_size]
-            logits, _ = net(x[batch])
-            yb = y[batch]
+            if getattr(self, "_frozen", None) is None:
+                logits, _ = net(x[batch].to(self.device_))
+            else:
+                logits = self._frozen_logits(x, batch, [0] * len(batch))
+            yb = y[batch].to(self.device_)
             total += float(
                 F.cross_entropy(
                     logits, yb, weight=weights, ignore_index=self.ignore_index_, reduction="sum"
@@ -317,23 +476,28 @@ class FCNSegmenter(Segmenter):
         if layer is not None:
             stride = LAYER_STRIDES[layer]
             fh, fw = -(-h // stride), -(-w // stride)
+        device = self._network_device()
         with torch_runtime(self.threads), torch.inference_mode():
             net.eval()
             for start in range(0, len(images), self.predict_batch_size):
                 part = slice(start, start + self.predict_batch_size)
                 x = pad_to_multiple(
                     to_network_input(images[part], self.band_mean_, self.band_std_), OUTPUT_STRIDE
-                )
+                ).to(device)
                 proba = feats = None
                 if logits:
                     scores, out = net(x, features=() if layer is None else (layer,))
-                    proba = scores[:, :, :h, :w].softmax(dim=1).permute(0, 2, 3, 1)
+                    proba = scores[:, :, :h, :w].softmax(dim=1).permute(0, 2, 3, 1).cpu()
                     feats = out.get(layer)
                 else:
                     feats = net.encode(x, layer)
                 if feats is not None:
-                    feats = feats[:, :, :fh, :fw].permute(0, 2, 3, 1)
+                    feats = feats[:, :, :fh, :fw].permute(0, 2, 3, 1).cpu()
                 yield part, proba, feats
+
+    def _network_device(self) -> torch.device:
+        device = getattr(self, "device_", None)
+        return device if device is not None else torch.device("cpu")
 
     def predict_proba(self, images: np.ndarray) -> np.ndarray:
         """Softmax probabilities ``(N, H, W, K)`` float32, ``predict_batch_size`` cells at a time."""
@@ -372,6 +536,107 @@ class FCNSegmenter(Segmenter):
             embeddings[part] = feats.numpy()
         return probas, embeddings
 
+    # -- Monte-Carlo dropout -------------------------------------------------
+    def _sample_batches(self, images: np.ndarray, samples: int, seed: int, what: str):
+        """Yield ``(slice, distinct, probabilities)`` per batch; ``probabilities``
+        iterates over ``distinct`` stochastic passes, each ``(B, K, H, W)`` on the
+        network's device. ``distinct`` is ``samples``, or 1 when every dropout
+        probability is 0 (all passes would be the same)."""
+        net = self._check_fitted(what)
+        if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 1:
+            raise UserError(
+                f"FCNSegmenter.{what}: samples must be an integer >= 1, got {samples!r}"
+            )
+        images = check_images(images, f"FCNSegmenter.{what}", bands=self.in_channels_)
+        h, w = images.shape[1:3]
+        distinct = int(samples) if any(d.p > 0 for d in net.dropouts) else 1
+        device = self._network_device()
+        masks = None
+        with torch_runtime(self.threads), torch.inference_mode():
+            net.eval()
+            for start in range(0, len(images), self.predict_batch_size):
+                part = slice(start, start + self.predict_batch_size)
+                x = pad_to_multiple(
+                    to_network_input(images[part], self.band_mean_, self.band_std_), OUTPUT_STRIDE
+                ).to(device)
+                if masks is None:
+                    shape = (
+                        net.fc6.conv.out_channels,
+                        x.shape[-2] // OUTPUT_STRIDE,
+                        x.shape[-1] // OUTPUT_STRIDE,
+                    )
+                    masks = net.dropout_masks(
+                        distinct, shape, torch.Generator().manual_seed(int(seed))
+                    )
+                    # Drawn on the CPU (the same masks on every device), moved once.
+                    masks = [
+                        tuple(m if m is None else m.to(device) for m in pair) for pair in masks
+                    ]
+                passes = (
+                    logits[:, :, :h, :w].softmax(dim=1) for logits in net.forward_samples(x, masks)
+                )
+                yield part, distinct, passes
+
+    def predict_proba_samples(self, images: np.ndarray, samples: int, *, seed: int) -> np.ndarray:
+        """Monte-Carlo dropout: ``(samples, N, H, W, K)`` float32 softmax probabilities.
+
+        Each sample is one pass with fresh dropout masks at fc6 and fc7, with
+        everything else in eval mode (batch norm on its running statistics).
+        The masks come from a generator seeded with ``seed`` and are the same
+        for every image of the call (sample ``s`` is one thinned network), so
+        the result is deterministic and an image's probabilities do not depend
+        on the other images or the batch size. With dropout 0 every sample is
+        ``predict_proba``'s output. Memory grows with ``samples``:
+        ``predict_proba_moments`` keeps only the running means.
+        """
+        out = None
+        for part, distinct, passes in self._sample_batches(
+            images, samples, seed, "predict_proba_samples"
+        ):
+            for s, proba in enumerate(passes):
+                proba = proba.permute(0, 2, 3, 1).cpu().numpy()
+                if out is None:
+                    out = np.empty((samples, len(images), *proba.shape[1:]), dtype=np.float32)
+                out[s, part] = proba
+            if distinct == 1:
+                out[1:, part] = out[0, part]
+        return out
+
+    def predict_proba_moments(
+        self, images: np.ndarray, samples: int, *, seed: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Monte-Carlo dropout statistics of ``predict_proba_samples`` without holding the samples.
+
+        Returns float32 ``(mean_proba (N, H, W, K), predictive_entropy (N, H, W),
+        expected_entropy (N, H, W))``: the mean of the samples' probabilities,
+        the entropy of that mean, and the mean of each sample's entropy, in
+        nats. Their difference is the mutual information between the
+        prediction and the dropout masks (BALD); it is exactly 0 with dropout
+        0, where every pass is the same. Same masks as
+        ``predict_proba_samples`` for the same ``seed``.
+        """
+        mean_out = pred_out = exp_out = None
+        for part, distinct, passes in self._sample_batches(
+            images, samples, seed, "predict_proba_moments"
+        ):
+            total = expected = None
+            for proba in passes:
+                entropy = -torch.special.xlogy(proba, proba).sum(dim=1)
+                total = proba.clone() if total is None else total.add_(proba)
+                expected = entropy if expected is None else expected.add_(entropy)
+            mean = total / distinct
+            predictive = -torch.special.xlogy(mean, mean).sum(dim=1)
+            expected = expected / distinct
+            if mean_out is None:
+                n, (hh, ww), k = len(images), mean.shape[-2:], mean.shape[1]
+                mean_out = np.empty((n, hh, ww, k), dtype=np.float32)
+                pred_out = np.empty((n, hh, ww), dtype=np.float32)
+                exp_out = np.empty((n, hh, ww), dtype=np.float32)
+            mean_out[part] = mean.permute(0, 2, 3, 1).cpu().numpy()
+            pred_out[part] = predictive.cpu().numpy()
+            exp_out[part] = expected.cpu().numpy()
+        return mean_out, pred_out, exp_out
+
     # -- checkpoints --------------------------------------------------------
     def save(self, path: str) -> None:
         """Write the weights, parameters and normalisation statistics with ``torch.save``.
@@ -391,7 +656,7 @@ class FCNSegmenter(Segmenter):
             "band_std": torch.from_numpy(np.asarray(self.band_std_, dtype=np.float32)),
             "history": list(getattr(self, "history_", [])),
             "best_epoch": getattr(self, "best_epoch_", None),
-            "state_dict": net.state_dict(),
+            "state_dict": _on_cpu(net.state_dict()),
         }
         torch.save(payload, os.fspath(path))
 
@@ -410,6 +675,7 @@ class FCNSegmenter(Segmenter):
         the checkpoint does not record the split.
         """
         path = os.fspath(path)
+        device = resolve_device(self.device, "fcn segmenter")
         payload = _read_checkpoint(path)
         fields = _checkpoint_fields(payload, path)
         arch = fields["architecture"]
@@ -425,7 +691,8 @@ class FCNSegmenter(Segmenter):
         net.eval()
         for name, value in arch.items():
             setattr(self, name, value)
-        self.network_ = net
+        self.network_ = net.to(device)
+        self.device_ = device
         self.in_channels_ = fields["in_channels"]
         self.n_classes_ = fields["n_classes"]
         self.ignore_index_ = fields["ignore_index"]
@@ -445,6 +712,26 @@ class FCNSegmenter(Segmenter):
         if not self.is_fitted or indices is None or len(indices) == 0:
             return None
         return np.array(indices, dtype=np.int64)
+
+
+def _on_cpu(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A state dict with every tensor on the CPU (the same tensors when they are)."""
+    return {k: v if v.device.type == "cpu" else v.cpu() for k, v in state.items()}
+
+
+@contextlib.contextmanager
+def _quiet_on(device: torch.device) -> Iterator[None]:
+    """On an accelerator: cuBLAS's reproducible workspace, and no warning per step
+    from kernels without a deterministic implementation (deterministic mode is
+    warn-only). Nothing on the CPU."""
+    if device.type == "cpu":
+        yield
+        return
+    if device.type == "cuda":
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*deterministic.*")
+        yield
 
 
 # -- checkpoint reading ---------------------------------------------------------

@@ -104,6 +104,30 @@ def pad_labels(y: torch.Tensor, multiple: int, ignore_index: int) -> torch.Tenso
     return F.pad(y, (0, pad_w, 0, pad_h), value=ignore_index)
 
 
+def symmetry_count(x: torch.Tensor) -> int:
+    """How many symmetries ``augment_batch`` draws from for ``(..., H, W)``: 8 when square, else 4."""
+    return 8 if x.shape[-1] == x.shape[-2] else 4
+
+
+def draw_symmetries(x: torch.Tensor, generator: torch.Generator) -> list[int]:
+    """One symmetry code per sample of ``x`` (``augment_batch``'s draw, exactly)."""
+    return torch.randint(0, symmetry_count(x), (x.shape[0],), generator=generator).tolist()
+
+
+def apply_symmetry(t: torch.Tensor, code: int, square: bool) -> torch.Tensor:
+    """Symmetry ``code`` of ``augment_batch`` applied to one ``(..., H, W)`` tensor.
+
+    Square: ``code % 4`` quarter turns, then a mirror if ``code >= 4``; code 0
+    is the identity. Otherwise: identity, flip W, flip H, flip both.
+    """
+    if square:
+        quarter_turns, mirror = code % 4, code >= 4
+        t = torch.rot90(t, quarter_turns, (-2, -1))
+        return t.flip(-1) if mirror else t
+    dims = [(), (-1,), (-2,), (-2, -1)][code]
+    return t.flip(dims) if dims else t
+
+
 def augment_batch(
     x: torch.Tensor, y: torch.Tensor, generator: torch.Generator
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -115,23 +139,11 @@ def augment_batch(
     Aerial images have no preferred orientation, so all are equally likely.
     """
     square = x.shape[-1] == x.shape[-2]
-    codes = torch.randint(0, 8 if square else 4, (x.shape[0],), generator=generator).tolist()
+    codes = draw_symmetries(x, generator)
     xs, ys = [], []
     for xi, yi, code in zip(x, y, codes, strict=True):
-        if square:
-            quarter_turns, mirror = code % 4, code >= 4
-            xi, yi = (
-                torch.rot90(xi, quarter_turns, (-2, -1)),
-                torch.rot90(yi, quarter_turns, (-2, -1)),
-            )
-            if mirror:
-                xi, yi = xi.flip(-1), yi.flip(-1)
-        else:
-            dims = [(), (-1,), (-2,), (-2, -1)][code]
-            if dims:
-                xi, yi = xi.flip(dims), yi.flip(dims)
-        xs.append(xi)
-        ys.append(yi)
+        xs.append(apply_symmetry(xi, code, square))
+        ys.append(apply_symmetry(yi, code, square))
     return torch.stack(xs), torch.stack(ys)
 
 
