@@ -150,7 +150,7 @@ def predict_map(
 def grid_truth(data: MapData, grid: Grid, ignore_index: int) -> np.ndarray:
     """Ground truth over the grid's extent: cropped (drop) or padded with ``ignore_index`` (pad)."""
     ext_h, ext_w = grid_extent(grid)
-    out = np.full((ext_h, ext_w), ignore_index, dtype=np.asarray(data.labels).dtype)
+    out = np.full((ext_h, ext_w), ignore_index, dtype=data.labels.dtype)
     h, w = min(ext_h, data.labels.shape[0]), min(ext_w, data.labels.shape[1])
     out[:h, :w] = data.labels[:h, :w]
     return out

@@ -49,7 +49,7 @@ class Grid:
             raise UserError(f"grid border: expected 'drop' or 'pad', got {border!r}")
         if rows < 1 or cols < 1:
             raise UserError(
-                f"map of {height} x {width} px is smaller than one cell of {cell_size} px"
+                f"map of {width} x {height} px (width x height) is smaller than one cell of {cell_size} px"
             )
         return cls(rows, cols, cell_size, margin)
 
@@ -84,15 +84,21 @@ class Grid:
         return y0, y0 + self.cell_size, x0, x0 + self.cell_size
 
     # -- the camera ---------------------------------------------------------
-    def _crop(self, array: np.ndarray, cell: tuple[int, int], pad: int, fill) -> np.ndarray:
+    def _crop(self, array, cell: tuple[int, int], pad: int, fill) -> np.ndarray:
+        """The cell's window widened by ``pad``, as a new ndarray; outside the map is ``fill``.
+
+        ``array`` is an ndarray or a lazy map array (``novelmap.windowed``): it is
+        only asked for ``shape``, ``dtype`` and one 2-D slice inside the map, so a
+        lazy one reads just this window from disk."""
         if not self.contains(cell):
             raise IndexError(f"cell {tuple(cell)} is outside the {self.rows} x {self.cols} grid")
         y0, y1, x0, x1 = self.window(cell)
         y0, y1, x0, x1 = y0 - pad, y1 + pad, x0 - pad, x1 + pad
         h, w = array.shape[:2]
-        out = np.full((y1 - y0, x1 - x0) + array.shape[2:], fill, dtype=array.dtype)
+        out = np.full((y1 - y0, x1 - x0) + tuple(array.shape[2:]), fill, dtype=array.dtype)
         sy0, sy1, sx0, sx1 = max(y0, 0), min(y1, h), max(x0, 0), min(x1, w)
-        out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = array[sy0:sy1, sx0:sx1]
+        if sy1 > sy0 and sx1 > sx0:
+            out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = np.asarray(array[sy0:sy1, sx0:sx1])
         return out
 
     def cell_image(self, data: MapData, cell: tuple[int, int]) -> np.ndarray:

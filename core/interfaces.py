@@ -24,6 +24,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from novelmap.grid import Grid
+    from novelmap.windowed import WindowedRaster
 
 
 class Cell(NamedTuple):
@@ -43,10 +44,19 @@ class MapData:
 
     ``image`` is ``(H, W, C)`` float32 in ``[0, 1]``; ``labels`` is ``(H, W)``
     integer class ids with the world's ignore index where nothing is known.
+
+    Either may be a lazy map array instead of an ndarray (a
+    ``novelmap.windowed.WindowedRaster``, for surveys larger than memory): it
+    has ``shape``, ``dtype`` and ``ndim``, and ``a[y0:y1, x0:x1]`` reads that
+    window from disk and returns an ndarray, already decoded and scaled.
+    Code that handles maps reads them window by window (``Grid.cell_image``,
+    ``Grid.cell_labels``, ``novelmap.windowed.blocks``); ``np.asarray`` on a
+    lazy array reads the whole map into memory. ``novelmap.windowed.is_lazy``
+    tells the two kinds apart.
     """
 
-    image: np.ndarray
-    labels: np.ndarray
+    image: np.ndarray | WindowedRaster
+    labels: np.ndarray | WindowedRaster
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -55,6 +65,11 @@ class MapData:
     @property
     def bands(self) -> int:
         return int(self.image.shape[2])
+
+    @property
+    def in_memory(self) -> bool:
+        """Whether both image and labels are ndarrays (nothing is read lazily)."""
+        return isinstance(self.image, np.ndarray) and isinstance(self.labels, np.ndarray)
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +89,17 @@ class World:
     test: MapData | None = None
     band_names: tuple[str, ...] = ()
     name: str = "world"
+    #: The survey's coordinate reference system (WKT or ``EPSG:n``), ``None`` when
+    #: the site is not georeferenced. The calibration and test maps may carry
+    #: their own georeferencing in their files; the World keeps only the survey's.
+    crs: str | None = None
+    #: The survey's pixel-to-CRS affine transform ``(a, b, c, d, e, f)`` as in
+    #: rasterio/affine: ``x = a * col + b * row + c``, ``y = d * col + e * row + f``
+    #: (of the pixel's top-left corner, GDAL's convention); ``None`` without one.
+    transform: tuple[float, float, float, float, float, float] | None = None
+    #: RGB colour of each class (0..255) in class-id order, where the user gave
+    #: them for every class (an RGB mask's colour table, a label raster's palette).
+    class_colours: tuple[tuple[int, int, int], ...] | None = None
 
     @property
     def n_classes(self) -> int:
@@ -82,15 +108,28 @@ class World:
 
 @dataclass(frozen=True)
 class MapInfo:
-    """Size and band count of one map, known before its pixels are read."""
+    """Size and band count of one map, known before its pixels are read.
+
+    ``image_in_memory`` and ``labels_in_memory`` say whether ``load()`` will
+    hold the image and the labels as ndarrays (True) or as lazy arrays read
+    window by window (False, see ``MapData``); preflight counts only what is
+    held in memory.
+    """
 
     height: int
     width: int
     bands: int
+    image_in_memory: bool = True
+    labels_in_memory: bool = True
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.height, self.width
+
+    @property
+    def in_memory(self) -> bool:
+        """Whether nothing of the map is read lazily."""
+        return self.image_in_memory and self.labels_in_memory
 
 
 @dataclass(frozen=True)
@@ -107,7 +146,14 @@ class WorldInfo:
     @classmethod
     def of(cls, world: World) -> WorldInfo:
         def info(m: MapData | None) -> MapInfo | None:
-            return None if m is None else MapInfo(*m.shape, m.bands)
+            if m is None:
+                return None
+            return MapInfo(
+                *m.shape,
+                m.bands,
+                image_in_memory=isinstance(m.image, np.ndarray),
+                labels_in_memory=isinstance(m.labels, np.ndarray),
+            )
 
         return cls(info(world.survey), world.class_names, info(world.calibration), info(world.test))
 

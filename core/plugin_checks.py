@@ -20,7 +20,10 @@ Rules, in short:
 * world (``WorldSource.load``): a ``World`` whose survey is a ``MapData`` with
   a float32 ``(H, W, C)`` image in ``[0, 1]`` (no NaN) and integer ``(H, W)``
   labels holding class ids or the ignore index; the same for the calibration
-  and test maps when present, which must have the survey's band count.
+  and test maps when present, which must have the survey's band count. An
+  image or label map may be a lazy array (``novelmap.windowed``): its dtype and
+  shape are checked, and its values on one window of ``SAMPLE_WINDOW`` px at
+  the map's centre; it is never read whole.
 """
 
 from __future__ import annotations
@@ -35,11 +38,14 @@ import numpy as np
 
 from novelmap.errors import PluginError, UserError
 from novelmap.interfaces import MapData, World
+from novelmap.windowed import is_lazy
 
 #: How far the per-pixel probability sums may stray from 1.
 PROBA_SUM_TOLERANCE = 1e-3
 #: Elements per block when scanning a large array (about 16 MB of float32).
 _BLOCK_ELEMENTS = 4 * 1024 * 1024
+#: Side in pixels of the one window a lazy map's values are checked on.
+SAMPLE_WINDOW = 256
 
 _repr = reprlib.Repr()
 _repr.maxstring = 40
@@ -212,7 +218,8 @@ def check_world(world: Any, where: str | None, *, call: str = "load()") -> World
     """Check what a world plugin loaded; return it unchanged.
 
     Cheap: types, dtypes and shapes, and one blockwise pass over each image
-    (its range) and each label map (its values).
+    (its range) and each label map (its values) held in memory; a lazy one is
+    checked on one window.
     """
     if not isinstance(world, World):
         raise _fault(where, f"{call} returned {_type_name(world)}; expected a novelmap World")
@@ -246,6 +253,34 @@ def check_world(world: Any, where: str | None, *, call: str = "load()") -> World
     return world
 
 
+def _describe_array(array: Any) -> str:
+    if isinstance(array, np.ndarray) or is_lazy(array):
+        kind = "array" if isinstance(array, np.ndarray) else f"lazy {_type_name(array)}"
+        return f"a {array.dtype} {kind} of shape {tuple(array.shape)}"
+    return _type_name(array)
+
+
+def _sample_window(shape: tuple[int, ...]) -> tuple[slice, slice]:
+    """The window a lazy map is checked on: ``SAMPLE_WINDOW`` px square at its centre."""
+    h, w = shape[:2]
+    y0, x0 = max(0, (h - SAMPLE_WINDOW) // 2), max(0, (w - SAMPLE_WINDOW) // 2)
+    return slice(y0, min(h, y0 + SAMPLE_WINDOW)), slice(x0, min(w, x0 + SAMPLE_WINDOW))
+
+
+def _read_sample(array: Any, role: str, what: str, call: str, where: str | None) -> np.ndarray:
+    rows, cols = _sample_window(array.shape)
+    with guard(where, f"reading a window of the {role} {what}"):
+        out = array[rows, cols]
+    expected = (rows.stop - rows.start, cols.stop - cols.start) + tuple(array.shape[2:])
+    if not isinstance(out, np.ndarray) or out.shape != expected or out.dtype != array.dtype:
+        raise _fault(
+            where,
+            f"{call}: a window of the lazy {role} {what} is {_describe_array(out)}; "
+            f"expected a {array.dtype} ndarray of shape {expected}",
+        )
+    return out
+
+
 def _check_map(
     data: MapData,
     role: str,
@@ -256,13 +291,18 @@ def _check_map(
     bands: int | None,
 ) -> int:
     image, labels = data.image, data.labels
-    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.dtype != np.float32:
-        got = (
-            f"a {image.dtype} array of shape {tuple(image.shape)}"
-            if isinstance(image, np.ndarray)
-            else _type_name(image)
+    arrays = (isinstance(image, np.ndarray) or is_lazy(image)) and (
+        isinstance(labels, np.ndarray) or is_lazy(labels)
+    )
+    if (
+        not (isinstance(image, np.ndarray) or is_lazy(image))
+        or len(image.shape) != 3
+        or image.dtype != np.float32
+    ):
+        raise _fault(
+            where,
+            f"{call}: the {role} image is {_describe_array(image)}; expected float32 (H, W, C)",
         )
-        raise _fault(where, f"{call}: the {role} image is {got}; expected float32 (H, W, C)")
     if 0 in image.shape:
         raise _fault(where, f"{call}: the {role} image has shape {tuple(image.shape)}; it is empty")
     if bands is not None and image.shape[2] != bands:
@@ -270,10 +310,8 @@ def _check_map(
             where,
             f"{call}: the {role} image has {image.shape[2]} bands, the survey {bands}",
         )
-    if not isinstance(labels, np.ndarray) or labels.shape != image.shape[:2]:
-        got = (
-            f"shape {tuple(labels.shape)}" if isinstance(labels, np.ndarray) else _type_name(labels)
-        )
+    if not arrays or tuple(labels.shape) != tuple(image.shape[:2]):
+        got = f"shape {tuple(labels.shape)}" if arrays else _type_name(labels)
         raise _fault(
             where,
             f"{call}: the {role} labels have {got}; expected (H, W) = {tuple(image.shape[:2])}",
@@ -282,12 +320,21 @@ def _check_map(
         raise _fault(
             where, f"{call}: the {role} labels are {labels.dtype}; expected integer class ids"
         )
-    for block in _blocks(image):
+    # A lazy map is checked on one window, not read whole.
+    image_values = (
+        image if isinstance(image, np.ndarray) else _read_sample(image, role, "image", call, where)
+    )
+    for block in _blocks(image_values):
         low, high = float(block.min()), float(block.max())
         if not (low >= 0 and high <= 1):  # NaN fails both comparisons
             what = "NaN" if np.isnan(block).any() else f"values in [{low:.6g}, {high:.6g}]"
             raise _fault(where, f"{call}: the {role} image holds {what}; expected values in [0, 1]")
-    _check_label_values(labels, n_classes, ignore, role, call, where)
+    label_values = (
+        labels
+        if isinstance(labels, np.ndarray)
+        else _read_sample(labels, role, "labels", call, where)
+    )
+    _check_label_values(label_values, n_classes, ignore, role, call, where)
     return int(image.shape[2])
 
 

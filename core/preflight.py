@@ -53,9 +53,23 @@ def physical_memory() -> int | None:
         return None
 
 
+#: Bytes per pixel of the whole-map arrays the evaluation keeps for the map it
+#: scores, however that map is held: the int32 prediction and the ground truth
+#: (uint8) of the grid's extent (``novelmap.evaluation.evaluate_map``).
+EVALUATION_BYTES_PER_PIXEL = 5
+
+
 def map_bytes(m: MapInfo) -> int:
-    """Memory a loaded map takes: a float32 image and uint8 labels."""
-    return m.height * m.width * (4 * m.bands + 1)
+    """Memory a loaded map keeps: a float32 image and uint8 labels, each only where
+    ``load()`` holds it in memory (a map read window by window keeps neither)."""
+    per_pixel = (4 * m.bands if m.image_in_memory else 0) + (1 if m.labels_in_memory else 0)
+    return m.height * m.width * per_pixel
+
+
+def evaluation_bytes(m: MapInfo, grid: Grid | None) -> int:
+    """Memory the evaluation's whole-map arrays take for map ``m`` (its grid's extent)."""
+    h, w = (grid.rows * grid.cell_size, grid.cols * grid.cell_size) if grid else m.shape
+    return h * w * EVALUATION_BYTES_PER_PIXEL
 
 
 def preflight(cfg: PipelineConfig, registry: Registry) -> RunPlan:
@@ -97,12 +111,19 @@ def preflight(cfg: PipelineConfig, registry: Registry) -> RunPlan:
             "expected at least one cell in every map"
         )
     grid, calibration_grid, test_grid = (grids.get(r) for r in ("survey", "calibration", "test"))
-    needed, memory = sum(map_bytes(m) for m in maps.values() if m is not None), physical_memory()
+    needed = sum(map_bytes(m) for m in maps.values() if m is not None)
+    scored = maps["test"] if ev.map == "test" else info.survey
+    if scored is not None:
+        needed += evaluation_bytes(scored, grids.get("test" if ev.map == "test" else "survey"))
+    memory = physical_memory()
     if memory is not None and needed > memory:
+        lazy = not all(m.in_memory for m in maps.values() if m is not None)
+        skipped = ", not counting rasters read window by window" if lazy else ""
         errors.append(
             f"world: its maps ({_size(info.survey)} survey, {info.survey.bands} bands) need about "
-            f"{needed / 2**30:.1f} GiB of memory as float32, more than this machine's "
-            f"{memory / 2**30:.1f} GiB"
+            f"{needed / 2**30:.1f} GiB of memory (the float32 images and labels held in "
+            f"memory{skipped}, and the evaluation's whole-map prediction), "
+            f"more than this machine's {memory / 2**30:.1f} GiB"
         )
     for kind, m in (("calibration", info.calibration), ("test", info.test)):
         if m is not None and m.bands != info.survey.bands:

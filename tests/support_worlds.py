@@ -179,3 +179,46 @@ def write_huge_tiff(path: Path, height: int, width: int, bands: int = 3, dtype=n
         for offset, value in patches:
             f.seek(offset)
             f.write(struct.pack(order + "I", value))
+
+
+#: The georeferencing of the GeoTIFFs the tests write: UTM zone 40N (Dubai), 5 cm pixels.
+GEO_CRS = "EPSG:32640"
+GEO_TRANSFORM = (0.05, 0.0, 326_000.0, 0.0, -0.05, 2_786_000.0)
+
+
+def write_geotiff(
+    path: Path,
+    array: np.ndarray,
+    *,
+    nodata: float | None = None,
+    crs: str | None = GEO_CRS,
+    transform: tuple[float, ...] | None = GEO_TRANSFORM,
+    block: int = 64,
+    colormap: dict[int, tuple[int, int, int]] | None = None,
+    driver: str = "GTiff",
+) -> Path:
+    """Write ``array`` (``(H, W)`` or ``(H, W, C)``, bands last) with rasterio:
+    tiled, deflate-compressed, with a CRS, an affine transform and a nodata value."""
+    import rasterio
+    from affine import Affine
+
+    data = array[None] if array.ndim == 2 else np.moveaxis(array, -1, 0)
+    profile = {
+        "driver": driver,
+        "height": data.shape[1],
+        "width": data.shape[2],
+        "count": data.shape[0],
+        "dtype": data.dtype.name,
+        "nodata": nodata,
+    }
+    if crs is not None:
+        profile["crs"] = crs
+    if transform is not None:
+        profile["transform"] = Affine(*transform)
+    if driver == "GTiff":
+        profile.update(tiled=True, blockxsize=block, blockysize=block, compress="deflate")
+    with rasterio.open(path, "w", **profile) as dst:
+        dst.write(data)
+        if colormap is not None:
+            dst.write_colormap(1, {k: (*v, 255) for k, v in colormap.items()})
+    return path

@@ -34,7 +34,10 @@ def test_pad_keeps_the_partial_strip_as_cells():
 
 
 def test_map_smaller_than_a_cell_is_a_user_error():
-    with pytest.raises(UserError, match="map of 100 x 300 px is smaller than one cell of 128 px"):
+    with pytest.raises(
+        UserError,
+        match=r"map of 300 x 100 px \(width x height\) is smaller than one cell of 128 px",
+    ):
         Grid.for_map(100, 300, cell_size=128)
 
 

@@ -36,7 +36,7 @@ import novelmap_worlds.synthetic as synthetic_module
 from novelmap.errors import UserError
 from novelmap.interfaces import MapInfo, WorldInfo
 from novelmap_worlds.orthomosaic import OrthomosaicParams, OrthomosaicWorld
-from novelmap_worlds.raster import raster_header, read_raster
+from novelmap_worlds.raster import raster_header, read_raster, readers
 from novelmap_worlds.rit18 import Rit18Params, Rit18World
 from novelmap_worlds.scene import CLASS_NAMES
 from novelmap_worlds.synthetic import SyntheticParams, SyntheticWorld
@@ -211,7 +211,9 @@ def test_orthomosaic_huge_tiff_header_is_described_instantly(tmp_path, monkeypat
     start = time.perf_counter()
     info = world.describe()
     assert time.perf_counter() - start < 1.0
-    assert info == WorldInfo(MapInfo(300_000, 200_000, 3), tuple(NAMES))
+    # GDAL reads it too, and at 720 GB of float32 it is read window by window.
+    lazy = MapInfo(300_000, 200_000, 3, image_in_memory=False, labels_in_memory=False)
+    assert info == WorldInfo(lazy, tuple(NAMES))
 
 
 def test_png_beyond_opencv_limits_is_one_line(tmp_path):
@@ -224,7 +226,7 @@ def test_png_beyond_opencv_limits_is_one_line(tmp_path):
         with pytest.raises(UserError) as err:
             call()
         assert one_line(err) == (
-            f"orthomosaic image: cannot read {tmp_path / 'big.png'}: it is 40000 x 40000 px and its "
+            f"orthomosaic image: cannot read {tmp_path / 'big.png'}: it is 40000 x 40000 px (width x height) and its "
             "pixel count 1600000000 is over OpenCV's limit 1073741824 "
             "(raise OPENCV_IO_MAX_IMAGE_PIXELS, or store it as TIFF)"
         )
@@ -426,11 +428,11 @@ def _bad_inputs(tmp_path, survey):
     s, t = survey, tmp_path
     return [
         ({**s, "labels": str(t / "narrow.png")},
-         f"orthomosaic: image {s['image']} is 40 x 48 px but labels {t / 'narrow.png'} are 40 x 40 px; expected the same size"),
+         f"orthomosaic: image {s['image']} is 48 x 40 px but labels {t / 'narrow.png'} are 40 x 40 px (width x height); expected the same size"),
         ({**s, "calibration_image": str(t / "missing.tif"), "calibration_labels": s["labels"]},
          f"orthomosaic image: file {t / 'missing.tif'} not found"),
         ({**s, "test_image": s["image"], "test_labels": str(t / "map.bmpx")},
-         f"orthomosaic labels: {t / 'map.bmpx'} has an unreadable format ('.bmpx'); expected one of .jpeg, .jpg, .png, .tif, .tiff"),
+         f"orthomosaic labels: {t / 'map.bmpx'} has an unreadable format ('.bmpx'); expected one of {', '.join(sorted(readers()))}"),
         ({**s, "image": str(t / "bad.png")},
          f"orthomosaic image: cannot read {t / 'bad.png'}: OpenCV could not decode it as PNG"),
         ({**s, "labels": str(t / "rgb.png")},

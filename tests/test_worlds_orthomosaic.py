@@ -8,7 +8,7 @@ from support_worlds import ramp_image, write_png, write_tiff
 
 from novelmap.errors import UserError
 from novelmap_worlds.orthomosaic import OrthomosaicParams, OrthomosaicWorld, parse_colour
-from novelmap_worlds.raster import fit_scaling, read_raster
+from novelmap_worlds.raster import fit_scaling, read_raster, readers
 
 NAMES = ["other", "grass", "water"]
 SHAPE = (40, 48)
@@ -145,8 +145,8 @@ def test_image_and_labels_of_different_sizes(tmp_path):
     with pytest.raises(UserError) as err:
         load(image=str(tmp_path / "i.tif"), labels=str(tmp_path / "l.png"), class_names=NAMES)
     assert str(err.value) == (
-        f"orthomosaic: image {tmp_path / 'i.tif'} is 40 x 48 px but labels {tmp_path / 'l.png'} "
-        "are 40 x 40 px; expected the same size"
+        f"orthomosaic: image {tmp_path / 'i.tif'} is 48 x 40 px but labels {tmp_path / 'l.png'} "
+        "are 40 x 40 px (width x height); expected the same size"
     )
 
 
@@ -218,8 +218,9 @@ def test_unreadable_format(tmp_path, pair):
         load(image=str(tmp_path / "map.bmpx"), labels=str(labels), class_names=NAMES)
     assert str(err.value) == (
         f"orthomosaic image: {tmp_path / 'map.bmpx'} has an unreadable format ('.bmpx'); "
-        "expected one of .jpeg, .jpg, .png, .tif, .tiff"
+        f"expected one of {', '.join(sorted(readers()))}"
     )
+    assert {".jpeg", ".jpg", ".png", ".tif", ".tiff", ".vrt"} <= set(readers())
 
 
 def test_corrupt_files(tmp_path, pair):

@@ -1,8 +1,17 @@
 """Reading image rasters from disk and scaling them to [0, 1].
 
 Formats: TIFF / GeoTIFF through ``tifffile`` (any band count, band axis first
-or last), PNG and JPEG through OpenCV (whose BGR order is turned into RGB).
-Arrays come back as stored, ``(H, W)`` or ``(H, W, C)``, dtype unchanged.
+or last), PNG and JPEG through OpenCV (whose BGR order is turned into RGB),
+and the other raster formats of ``GDAL_SUFFIXES`` (VRT, ERDAS Imagine, JPEG
+2000, ...) through rasterio, where this GDAL build has their driver. Arrays
+come back as stored, ``(H, W)`` or ``(H, W, C)``, dtype unchanged.
+
+``gdal_info`` reads what rasterio knows of a file (any format GDAL opens, TIFF
+and PNG included): its size, bands and dtype, its georeferencing (CRS and
+affine transform) and whether its bands carry masks (nodata values, alpha,
+internal masks). The ``orthomosaic`` world uses it for georeferencing, for
+nodata from the file's metadata, and to read large rasters window by window
+(``novelmap.windowed``).
 
 ``raster_header`` tells the shape and dtype ``read_raster`` will return without
 reading pixels: the TIFF's first series from its tags, a PNG's IHDR (and
@@ -25,8 +34,10 @@ calibration map, so a brighter or darker epoch stays brighter or darker.
 
 from __future__ import annotations
 
+import functools
 import os
 import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -39,6 +50,20 @@ from novelmap.errors import UserError
 Normalise = Literal["dtype", "percentile", "fixed"]
 
 READERS = {".tif": "tiff", ".tiff": "tiff", ".png": "opencv", ".jpg": "opencv", ".jpeg": "opencv"}
+#: Further suffixes read through rasterio, with the GDAL driver each needs;
+#: those whose driver this GDAL build lacks are unreadable (``readers``).
+GDAL_SUFFIXES = {
+    ".vrt": "VRT",
+    ".img": "HFA",
+    ".jp2": "JP2OpenJPEG",
+    ".j2k": "JP2OpenJPEG",
+    ".ecw": "ECW",
+    ".sid": "MrSID",
+    ".ntf": "NITF",
+    ".mrf": "MRF",
+    ".pix": "PCIDSK",
+    ".ers": "ERS",
+}
 #: Axes of a TIFF series that hold bands rather than pixels.
 _BAND_AXES = set("SCIQZT")
 #: Percentiles are estimated on at most about this many pixels per band.
@@ -67,21 +92,47 @@ class RasterHeader:
         return 1 if len(self.shape) == 2 else self.shape[2]
 
 
+@functools.cache
+def readers() -> dict[str, str]:
+    """Suffix -> reader (``tiff``, ``opencv`` or ``gdal``) of every readable format."""
+    out = dict(READERS)
+    try:
+        import rasterio
+        import rasterio.drivers
+
+        with rasterio.Env() as env:
+            drivers = set(env.drivers())
+    except Exception:  # no usable GDAL: the fixed readers only
+        drivers = set()
+    out.update({s: "gdal" for s, driver in GDAL_SUFFIXES.items() if driver in drivers})
+    return out
+
+
 def _reader(path: str | Path, what: str) -> tuple[Path, str]:
     p = check_file(path, what)
-    reader = READERS.get(p.suffix.lower())
+    reader = READERS.get(p.suffix.lower())  # the fixed readers need no GDAL
+    if reader is None:
+        known = readers()
+        reader = known.get(p.suffix.lower())
     if reader is None:
         found = f"'{p.suffix}'" if p.suffix else "no suffix"
         raise UserError(
             f"{what}: {p} has an unreadable format ({found}); expected one of "
-            + ", ".join(sorted(READERS))
+            + ", ".join(sorted(known))
         )
     return p, reader
+
+
+def reader_of(path: str | Path, what: str) -> str:
+    """``tiff``, ``opencv`` or ``gdal``: how ``read_raster`` reads ``path``."""
+    return _reader(path, what)[1]
 
 
 def read_raster(path: str | Path, what: str) -> np.ndarray:
     """The raster at ``path`` as ``(H, W)`` or ``(H, W, C)``; ``what`` names it in errors."""
     p, reader = _reader(path, what)
+    if reader == "gdal":
+        return _read_gdal(p, what)
     return _read_tiff(p, what) if reader == "tiff" else _read_opencv(p, what)
 
 
@@ -92,6 +143,10 @@ def raster_header(path: str | Path, what: str) -> RasterHeader:
     p, reader = _reader(path, what)
     if reader == "tiff":
         return _tiff_header(p, what)
+    if reader == "gdal":
+        geo = _open_info(p, what)
+        h, w, c = geo.shape
+        return RasterHeader((h, w) if c == 1 else (h, w, c), geo.dtype)
     with p.open("rb") as f:
         head = f.read(8)
         f.seek(0)
@@ -154,6 +209,129 @@ def _read_tiff(p: Path, what: str) -> np.ndarray:
     keep, order = _tiff_layout(data.shape, axes, p, what)
     data = data.reshape([data.shape[i] for i in keep])
     return np.ascontiguousarray(np.transpose(data, order))
+
+
+@dataclass(frozen=True)
+class GeoInfo:
+    """What rasterio knows of a raster file without reading its pixels."""
+
+    shape: tuple[int, int, int]  # rows, cols, bands
+    dtype: np.dtype
+    #: ``EPSG:n`` where the CRS is an EPSG code, else its WKT; ``None`` without one.
+    crs: str | None
+    #: ``(a, b, c, d, e, f)``; ``None`` when the file has no geotransform.
+    transform: tuple[float, float, float, float, float, float] | None
+    #: Whether some band carries a mask (a nodata value, an alpha band, an internal mask).
+    masked: bool
+    #: Band 1's colour table ``{value: (r, g, b)}``, if it has one.
+    colormap: dict[int, tuple[int, int, int]] | None
+    #: Each band's nodata value where its mask is just that value (or it has no
+    #: mask: ``None``); ``None`` as a whole when some band's mask is more (an
+    #: alpha band, an internal mask), which only GDAL's masks tell.
+    nodata: tuple[float | None, ...] | None = None
+
+    def agrees(self, header: RasterHeader) -> bool:
+        """Whether rasterio sees the raster as ``read_raster`` does (size, bands, dtype)."""
+        return (header.shape[0], header.shape[1], header.bands) == self.shape and np.dtype(
+            header.dtype
+        ) == self.dtype
+
+
+def _crs_string(crs) -> str | None:
+    if crs is None:
+        return None
+    try:
+        if crs.is_epsg_code:
+            return f"EPSG:{crs.to_epsg()}"
+    except Exception:  # an odd CRS: its WKT says it all
+        pass
+    return crs.to_wkt()
+
+
+def _open_info(p: Path, what: str) -> GeoInfo:
+    """``GeoInfo`` of ``p``, or the one-line ``UserError`` of a file GDAL cannot open."""
+    try:
+        import rasterio
+        from rasterio.enums import MaskFlags
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # NotGeoreferencedWarning and friends
+            with rasterio.open(p) as src:
+                dtypes = set(src.dtypes)
+                if len(dtypes) != 1:
+                    raise UserError(
+                        f"{what}: {p} has bands of several types ({', '.join(sorted(dtypes))}); "
+                        "expected one type for every band"
+                    )
+                transform = None if src.transform.is_identity else tuple(src.transform)[:6]
+                flags = [list(f) for f in src.mask_flag_enums]
+                masked = any(f != [MaskFlags.all_valid] for f in flags)
+                by_value = all(f in ([MaskFlags.all_valid], [MaskFlags.nodata]) for f in flags)
+                nodata = (
+                    tuple(
+                        None if f == [MaskFlags.all_valid] else float(v)
+                        for f, v in zip(flags, src.nodatavals, strict=True)
+                    )
+                    if by_value
+                    else None
+                )
+                try:
+                    cmap = src.colormap(1)
+                    colormap = {int(k): tuple(int(c) for c in v[:3]) for k, v in cmap.items()}
+                except ValueError:
+                    colormap = None
+                return GeoInfo(
+                    (int(src.height), int(src.width), int(src.count)),
+                    np.dtype(dtypes.pop()),
+                    _crs_string(src.crs),
+                    transform,
+                    masked,
+                    colormap,
+                    nodata,
+                )
+    except UserError:
+        raise
+    except Exception as exc:  # rasterio raises RasterioIOError and CPLE_* for broken files
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        raise UserError(f"{what}: cannot read {p} with GDAL ({message})") from exc
+
+
+def gdal_info(path: str | Path, what: str = "raster") -> GeoInfo | None:
+    """``GeoInfo`` of ``path``, or ``None`` when GDAL cannot open it."""
+    try:
+        return _open_info(Path(path), what)
+    except UserError:
+        return None
+
+
+def _read_gdal(p: Path, what: str) -> np.ndarray:
+    import rasterio
+
+    _open_info(p, what)  # its one-line errors first
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with rasterio.open(p) as src:
+                data = src.read()
+    except Exception as exc:
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        raise UserError(f"{what}: cannot read {p} with GDAL ({message})") from exc
+    return data[0] if data.shape[0] == 1 else np.ascontiguousarray(np.moveaxis(data, 0, -1))
+
+
+def read_masks(path: str | Path, bands: list[int], what: str) -> np.ndarray:
+    """``(H, W)`` bool of a GDAL-readable file: True unless every band of ``bands``
+    (1-based) is masked there (nodata value, alpha band, internal mask)."""
+    import rasterio
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with rasterio.open(path) as src:
+                return np.any(src.read_masks(bands) != 0, axis=0)
+    except Exception as exc:
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        raise UserError(f"{what}: cannot read the masks of {path} with GDAL ({message})") from exc
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -250,7 +428,7 @@ def _check_opencv_size(p: Path, what: str, shape: tuple[int, ...]) -> None:
         limit = _opencv_limit(env, default)
         if value > limit:
             raise UserError(
-                f"{what}: cannot read {p}: it is {height} x {width} px and its {noun} {value} is over "
+                f"{what}: cannot read {p}: it is {width} x {height} px (width x height) and its {noun} {value} is over "
                 f"OpenCV's limit {limit} (raise {env}, or store it as TIFF)"
             )
 
