@@ -5,7 +5,8 @@ centred on ``x = col, y = row`` with row 0 at the top, as in the rest of
 novelmap. A background (the ``(rows, cols)`` cell novelty, or any finer field
 over the same site such as a patch-wise heatmap mosaic) is stretched over the
 whole grid. Only matplotlib's Agg backend is used, through ``Figure`` objects,
-so nothing touches pyplot's global state or needs a display.
+so nothing touches pyplot's global state or needs a display. Sizes in
+messages are width x height (columns x rows); cells are ``(row, col)``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,10 @@ def _check(path: Sequence[tuple[int, int]], grid_shape: tuple[int, int], backgro
     outside = (cells[:, 0] < 0) | (cells[:, 0] >= rows) | (cells[:, 1] < 0) | (cells[:, 1] >= cols)
     if outside.any():
         bad = tuple(int(v) for v in cells[np.argmax(outside)])
-        raise UserError(f"path plot: cell {bad} of the path is outside the {rows} x {cols} grid")
+        raise UserError(
+            f"path plot: cell {bad} (row, col) of the path is outside the grid of "
+            f"{cols} x {rows} cells (width x height)"
+        )
     if background is not None and np.ndim(background) != 2:
         raise UserError(
             f"path plot: background must be a 2-D novelty map, got shape {np.shape(background)}"

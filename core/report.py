@@ -42,6 +42,7 @@ from novelmap.grid import Grid
 from novelmap.heatmap import cell_novelty, heatmap_gradient
 from novelmap.interfaces import Cell
 from novelmap.matrix import MATRIX_JSON, canonical, is_run_dir
+from novelmap.palette import class_palette, colour_lookup, ignore_colour
 from novelmap.path_render import plot_path
 from novelmap.registry import Registry, get_registry
 from novelmap.results import MARKER, RUN_JSON, write_text
@@ -58,7 +59,6 @@ from novelmap.summary import (
     markdown_tables,
     summarize_runs,
 )
-from novelmap.world_render import IGNORE_COLOUR, class_colours
 
 #: Maps are block-averaged to at most this many pixels a side before plotting.
 MAX_MAP_PX = 800
@@ -141,12 +141,15 @@ def rgb_image(image: np.ndarray) -> np.ndarray:
     return np.clip(small, 0.0, 1.0)
 
 
-def label_image(labels: np.ndarray, class_names: Sequence[str], ignore_index: int) -> np.ndarray:
-    """Class ids as the worlds' class colours; ignored pixels in the ignore colour."""
-    colours = class_colours(class_names)
-    lut = np.tile(np.asarray(IGNORE_COLOUR, dtype=np.float64) / 255.0, (256, 1))
-    for i, name in enumerate(class_names[:255]):
-        lut[i] = np.asarray(colours[name], dtype=np.float64) / 255.0
+def label_image(
+    labels: np.ndarray,
+    class_names: Sequence[str],
+    ignore_index: int,
+    class_colours: Sequence[Sequence[int] | None] | None = None,
+) -> np.ndarray:
+    """Class ids in the world's class colours (``novelmap.palette.class_palette``:
+    ``class_colours`` is ``World.class_colours``); ignored pixels in the ignore colour."""
+    lut = colour_lookup(class_palette(class_names, class_colours)).astype(np.float64) / 255.0
     k = _step(labels.shape)
     ids = np.asarray(labels[k // 2 :: k, k // 2 :: k] if k > 1 else labels).astype(np.int64)
     ids = np.where((ids < 0) | (ids > 255) | (ids == ignore_index), 255, ids)
@@ -175,11 +178,15 @@ def _tidy(ax) -> None:
     ax.set_ylabel("")
 
 
-def _class_legend(fig, class_names: Sequence[str]) -> None:
+def _class_legend(fig, class_names: Sequence[str], class_colours=None) -> None:
     from matplotlib.patches import Patch
 
-    colours = class_colours(class_names)
-    handles = [Patch(color=np.asarray(colours[n]) / 255.0, label=n) for n in class_names]
+    palette = class_palette(class_names, class_colours)
+    handles = [
+        Patch(color=np.asarray(c) / 255.0, label=n)
+        for n, c in zip(class_names, palette, strict=True)
+    ]
+    handles.append(Patch(color=np.asarray(ignore_colour(palette)) / 255.0, label="ignore"))
     fig.legend(
         handles=handles, loc="outside lower center", ncol=min(len(handles), 8), frameon=False
     )
@@ -254,7 +261,7 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
     """Per method after ``mission``: path over the map, prediction, truth, novelty (Fig. 5)."""
     fig = _figure(15.0, 3.9 * len(series) + 1.0)
     axes = fig.subplots(len(series), 4, squeeze=False)
-    class_names: list[str] = []
+    legend: tuple = ((), None)
     for row, s in zip(axes, series, strict=True):
         run = s.runs[0]
         n = _mission_of(run, mission)
@@ -268,18 +275,24 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
         flown = run.path(n)["path"]
         earlier = [tuple(c) for m in range(1, n) for c in run.collected(m)]
         maps = run.maps(n) if run.has_maps(n) else {}
-        class_names = list(world.class_names)
+        legend = (world.class_names, world.class_colours)
 
         _show(row[0], rgb_image(_grid_area(world.survey.image, grid, 0.0)), grid)
         _shade_cells(row[0], earlier)
         plot_path(row[0], flown, grid.shape)
         row[0].set_title(f"{s.label}\nmission {n}: path (earlier labels shaded)", fontsize=9)
         if "prediction" in maps:
-            pred = label_image(maps["prediction"], world.class_names, world.ignore_index)
+            pred = label_image(
+                maps["prediction"], world.class_names, world.ignore_index, world.class_colours
+            )
             _show(row[1], pred, grid)
         row[1].set_title(f"prediction after mission {n}", fontsize=9)
         truth = _grid_area(truth_map.labels, grid, world.ignore_index)
-        _show(row[2], label_image(truth, world.class_names, world.ignore_index), grid)
+        _show(
+            row[2],
+            label_image(truth, world.class_names, world.ignore_index, world.class_colours),
+            grid,
+        )
         row[2].set_title("ground truth", fontsize=9)
         novelty = maps.get("patch_novelty", maps.get("cell_novelty"))
         if novelty is not None:
@@ -299,7 +312,7 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
                     va="center",
                     transform=ax.transAxes,
                 )
-    _class_legend(fig, class_names)
+    _class_legend(fig, *legend)
     fig.savefig(path)
     return path
 
@@ -333,18 +346,19 @@ def plot_novel_cells(
         return None
     fig = _figure(11.0, 3.7 * len(picks) + 1.0)
     axes = fig.subplots(len(picks), 3, squeeze=False)
-    class_names: list[str] = []
+    legend: tuple = ((), None)
     for row, (s, run, n, cell, field) in zip(axes, picks, strict=True):
         world = worlds.get(run.config)
         grid = _grid(world, run.config)
-        class_names = list(world.class_names)
+        legend = (world.class_names, world.class_colours)
         heat = cell_heatmap(field, grid.shape, Cell(*cell)).astype(np.float64)
         d_row, d_col = heatmap_gradient(heat)
         row[0].imshow(rgb_image(grid.cell_image(world.survey, cell)), interpolation="nearest")
         row[0].set_title(f"{s.label}\nmission {n}, cell {cell}: image", fontsize=9)
         labels = grid.cell_labels(world.survey, cell, world.ignore_index)
         row[1].imshow(
-            label_image(labels, world.class_names, world.ignore_index), interpolation="nearest"
+            label_image(labels, world.class_names, world.ignore_index, world.class_colours),
+            interpolation="nearest",
         )
         row[1].set_title("ground truth", fontsize=9)
         vmin, vmax = float(np.nanmin(field)), float(np.nanmax(field))
@@ -357,7 +371,7 @@ def plot_novel_cells(
         fig.colorbar(image, ax=row[2], shrink=0.8, label=f"novelty (model after mission {n - 1})")
         for ax in row:
             _tidy(ax)
-    _class_legend(fig, class_names)
+    _class_legend(fig, *legend)
     fig.savefig(path)
     return path
 

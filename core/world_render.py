@@ -3,8 +3,10 @@
 ``render_world_png`` is what ``novelmap world CONFIG --png FILE`` draws; it is
 meant for a person checking that a world looks right, so the maps are
 block-averaged to about ``MAX_PANEL_PX`` px before plotting. Class colours come
-from ``class_colours``: fixed colours for the usual names (water is blue in
-every world), a stable palette for the rest.
+from ``novelmap.palette.class_palette``: the world's own ``class_colours`` where
+it has them, fixed colours for the usual names (water is blue in every world)
+and, for the rest, a qualitative palette whose colours are told apart easily.
+Sizes are written width x height, as image tools do.
 """
 
 from __future__ import annotations
@@ -16,86 +18,25 @@ import numpy as np
 
 from novelmap.errors import UserError
 from novelmap.interfaces import MapData, World
-
-RGB = tuple[int, int, int]
+from novelmap.palette import (  # noqa: F401  (FIXED_COLOURS, IGNORE_COLOUR: re-exported)
+    FIXED_COLOURS,
+    IGNORE_COLOUR,
+    RGB,
+    class_palette,
+    colour_lookup,
+    ignore_colour,
+)
+from novelmap.windowed import is_lazy, thumbnail
 
 MAX_PANEL_PX = 1200
-IGNORE_COLOUR: RGB = (0, 0, 0)
-
-#: Colours for common class names (compared lower-case, with ``_``/``-`` as spaces).
-FIXED_COLOURS: dict[str, RGB] = {
-    "water": (30, 100, 200),
-    "water (lake)": (30, 100, 200),
-    "lake": (30, 100, 200),
-    "water (pond)": (90, 165, 230),
-    "pond": (90, 165, 230),
-    "tree": (20, 95, 35),
-    "trees": (20, 95, 35),
-    "forest": (20, 95, 35),
-    "grass": (145, 210, 95),
-    "vegetation": (70, 160, 60),
-    "other vegetation": (105, 140, 60),
-    "sand": (232, 212, 155),
-    "beach": (232, 212, 155),
-    "rocks sand": (200, 180, 130),
-    "rocks": (125, 115, 105),
-    "other": (150, 150, 150),
-    "road": (75, 75, 80),
-    "asphalt": (75, 75, 80),
-    "road markings": (250, 240, 110),
-    "building": (200, 65, 50),
-    "buildings": (200, 65, 50),
-    "vehicle": (240, 135, 30),
-    "person": (230, 60, 180),
-    "bare ground": (145, 105, 65),
-    "soil": (145, 105, 65),
-}
-
-# matplotlib's tab20, as 0-255 RGB: the palette for names not in FIXED_COLOURS.
-_PALETTE: tuple[RGB, ...] = (
-    (31, 119, 180), (174, 199, 232), (255, 127, 14), (255, 187, 120), (44, 160, 44),
-    (152, 223, 138), (214, 39, 40), (255, 152, 150), (148, 103, 189), (197, 176, 213),
-    (140, 86, 75), (196, 156, 148), (227, 119, 194), (247, 182, 210), (127, 127, 127),
-    (199, 199, 199), (188, 189, 34), (219, 219, 141), (23, 190, 207), (158, 218, 229),
-)  # fmt: skip
 
 
-def _key(name: str) -> str:
-    return " ".join(name.lower().replace("_", " ").replace("-", " ").split())
-
-
-def class_colours(class_names: Sequence[str]) -> dict[str, RGB]:
-    """A colour (0-255 RGB) for every class name.
-
-    Known names (``FIXED_COLOURS``) always get the same colour; the others
-    take the palette in order, skipping colours already used, so the result
-    depends only on ``class_names`` and never repeats a colour for the first
-    twenty unknown names.
-    """
-    out: dict[str, RGB] = {}
-    for name in class_names:
-        if _key(name) in FIXED_COLOURS:
-            out[name] = FIXED_COLOURS[_key(name)]
-    used = set(out.values())
-    free = [c for c in _PALETTE if c not in used]
-    i = 0
-    for name in class_names:
-        if name in out:
-            continue
-        if i < len(free):
-            out[name] = free[i]
-        else:  # more classes than palette colours: spread hues evenly
-            h = (i * 0.618034) % 1.0
-            out[name] = tuple(int(255 * v) for v in _hsv_to_rgb(h, 0.65, 0.85))
-        used.add(out[name])
-        i += 1
-    return out
-
-
-def _hsv_to_rgb(h: float, s: float, v: float) -> tuple[float, float, float]:
-    import colorsys
-
-    return colorsys.hsv_to_rgb(h, s, v)
+def class_colours(
+    class_names: Sequence[str], user_colours: Sequence[Sequence[int] | None] | None = None
+) -> dict[str, RGB]:
+    """A colour (0-255 RGB) for every class name: ``novelmap.palette.class_palette``
+    as a dict. ``user_colours`` is ``World.class_colours``, used where given."""
+    return dict(zip(class_names, class_palette(class_names, user_colours), strict=True))
 
 
 def _display_bands(band_names: Sequence[str], n_bands: int) -> tuple[list[int], bool]:
@@ -123,7 +64,10 @@ def _block_mean(image: np.ndarray, k: int) -> np.ndarray:
 
 def _display_image(data: MapData, band_names: Sequence[str], k: int) -> tuple[np.ndarray, str]:
     bands, true_colour = _display_bands(band_names, data.bands)
-    rgb = _block_mean(np.asarray(data.image, dtype=np.float32)[..., bands], k)
+    if is_lazy(data.image):  # a map larger than memory: every k-th pixel, read in strips
+        rgb = np.asarray(thumbnail(data.image, k), dtype=np.float32)[..., bands]
+    else:
+        rgb = _block_mean(np.asarray(data.image, dtype=np.float32)[..., bands], k)
     if not true_colour:
         # False colour: stretch each band to its 2-98 % range so it is visible.
         lo = np.percentile(rgb, 2, axis=(0, 1))
@@ -137,10 +81,7 @@ def _label_image(labels: np.ndarray, colours: list[RGB], ignore_index: int, k: i
     """Colour-coded labels, sampled at the centre of each ``k`` x ``k`` block
     (a class id is not something to average). Slot 255 of the look-up table
     is the ignore colour, and so is every id without a class."""
-    lut = np.zeros((256, 3), np.uint8)
-    lut[:] = IGNORE_COLOUR
-    for i, c in enumerate(colours[:255]):
-        lut[i] = c
+    lut = colour_lookup(colours)
     sampled = labels[k // 2 :: k, k // 2 :: k] if k > 1 else labels
     ids = np.asarray(sampled).astype(np.int64)
     ids = np.where((ids < 0) | (ids > 255) | (ids == ignore_index), 255, ids)
@@ -183,8 +124,9 @@ def render_world_png(
 
     h, w = data.shape
     k = max(1, math.ceil(max(h, w) / max_panel_px))
-    colours = class_colours(world.class_names)
-    palette = [colours[n] for n in world.class_names]
+    palette = class_palette(world.class_names, world.class_colours)
+    colours = dict(zip(world.class_names, palette, strict=True))
+    ignored_colour = ignore_colour(palette)
     image, kind = _display_image(data, world.band_names, k)
     label_rgb = _label_image(data.labels, palette, world.ignore_index, k)
 
@@ -207,7 +149,8 @@ def render_world_png(
         if grid:
             _grid_lines(ax, (h, w), cell_size, k)
 
-    labels = np.asarray(data.labels)
+    # Shares of a lazy map's classes are estimated on every k-th pixel.
+    labels = thumbnail(data.labels, k) if is_lazy(data.labels) else np.asarray(data.labels)
     counts = np.bincount(labels.ravel().astype(np.int64), minlength=256)
     total = max(int(labels.size), 1)
     handles = [
@@ -218,7 +161,8 @@ def render_world_png(
     if ignored:
         handles.append(
             Patch(
-                color=np.array(IGNORE_COLOUR) / 255, label=f"ignore ({100 * ignored / total:.1f} %)"
+                color=np.array(ignored_colour) / 255,
+                label=f"ignore ({100 * ignored / total:.1f} %)",
             )
         )
     fig.legend(
@@ -226,7 +170,8 @@ def render_world_png(
     )
     rows, cols = h // cell_size, w // cell_size
     fig.suptitle(
-        f"{world.name}: {h} x {w} px, {rows} x {cols} cells of {cell_size} px", fontsize=11
+        f"{world.name}: {w} x {h} px, {cols} x {rows} cells of {cell_size} px (width x height)",
+        fontsize=11,
     )
     total_h = panel_h + 1.6
     fig.subplots_adjust(

@@ -44,7 +44,8 @@ def test_plot_path_draws_through_cell_centres_and_outlines_each_visited_cell():
 
 def test_plot_path_refuses_bad_input():
     ax = Figure().add_subplot()
-    with pytest.raises(UserError, match=r"cell \(2, 0\) of the path is outside the 2 x 3 grid"):
+    outside = r"cell \(2, 0\) \(row, col\) of the path is outside the grid of 3 x 2 cells"
+    with pytest.raises(UserError, match=outside + r" \(width x height\)"):
         plot_path(ax, [(1, 0), (2, 0)], (2, 3))
     with pytest.raises(UserError, match="path is empty"):
         plot_path(ax, [], (2, 3))

@@ -97,6 +97,10 @@ def test_class_colours_are_the_worlds_and_ignore_is_its_own():
     assert np.allclose(picture[1, 0], np.array(colours["tree"]) / 255)
     assert not any(np.allclose(picture[1, 1], np.array(c) / 255) for c in colours.values())
     assert len(set(method_colours(7))) == 7
+    user = ((10, 20, 30), (40, 50, 60), (70, 80, 90))
+    own = label_image(np.array([[0, 1], [2, 255]]), names, 255, user)
+    assert np.allclose(own[0, 1], np.array(user[1]) / 255)
+    assert np.allclose(own[1, 0], np.array(user[2]) / 255)
 
 
 def test_report_errors(tmp_path, matrix_dir):

@@ -65,3 +65,27 @@ def test_class_colours_fixed_for_common_names_and_stable_otherwise():
         rit["water (lake)"] != rit["water (pond)"]
         and rit["road_markings"] == FIXED_COLOURS["road markings"]
     )
+
+
+def test_render_uses_the_worlds_own_class_colours(tmp_path):
+    rng = np.random.default_rng(0)
+    labels = np.zeros((140, 150), np.uint8)
+    labels[70:] = 1
+    user = ((201, 13, 177), (17, 199, 61))
+    world = World(
+        MapData(rng.random((140, 150, 3), dtype=np.float32), labels),
+        ("land", "water"),
+        class_colours=user,
+    )
+    render_world_png(world, str(tmp_path / "own.png"))
+    picture = cv2.imread(str(tmp_path / "own.png"))
+    for rgb in user:
+        assert np.any(np.all(picture == np.array(rgb[::-1]), axis=-1))
+    assert class_colours(("land", "water"), user) == dict(zip(("land", "water"), user, strict=True))
+
+
+def test_land_and_water_get_colours_that_look_different():
+    from novelmap.palette import MIN_DELTA_E, delta_e
+
+    colours = class_colours(["land", "water"])
+    assert delta_e(colours["land"], colours["water"]) >= MIN_DELTA_E
