@@ -207,6 +207,33 @@ def scale(rows: list[dict]) -> str:
     return table(["RIT-18-sized synthetic world", "figure"], out)
 
 
+def serve(rows: list[dict]) -> str:
+    out = []
+    for r in rows:
+        if "error" in r:
+            out.append(["error: " + r["error"], ""])
+            continue
+        ms = {k: f"{1e3 * v:.2f}" for k, v in r["server_median_s"].items()}
+        ok = "yes" if r["within_budget"] else "**no**"
+        grid = f"{r['grid'][0]} x {r['grid'][1]} cells of {r['cell_size']} px"
+        rss = r["server_peak_rss_mb"]
+        out += [
+            [f"scored steps (ipp + knn, {grid}, pool {r['pool_cells']} cells)", str(r["steps"])],
+            ["round trip p50 / p95 / max ms", f"{1e3 * r['p50_s']:.1f} / {1e3 * r['p95_s']:.1f} / {1e3 * r['max_s']:.1f}"],
+            ["in-process scoring of one cell, median ms (baseline)", f"{1e3 * r['score_in_process_s']:.2f}"],
+            ["round trip p50 / p95, x scoring", f"x{_x(r['p50_vs_score'], 1)} / x{_x(r['p95_vs_score'], 1)}"],
+            ["server, median ms: decode / score / plan / commit",
+             f"{ms['decode']} / {ms['score']} / {ms['plan']} / {ms['commit']}"],
+            [f"unscored steps (mission 1, no model): {r['unscored_steps']}, p50 / p95 ms",
+             f"{1e3 * r['unscored_p50_s']:.1f} / {1e3 * r['unscored_p95_s']:.1f}"],
+            ["p95 < 100 ms", ok],
+            ["server start / retrain (train + refit) s",
+             f"{r['startup_s']:.1f} / {r['retrain_s']:.1f} ({r['retrain_train_s']:.1f} + {r['retrain_refit_s']:.1f})"],
+            ["server peak RSS", "-" if rss is None else f"{rss:.0f} MiB"],
+        ]  # fmt: skip
+    return table(["planner service, one step over HTTP", "figure"], out)
+
+
 TABLES: dict[str, Callable[[list[dict]], str]] = {
     "knn": knn,
     "scoring": scoring,
@@ -214,6 +241,7 @@ TABLES: dict[str, Callable[[list[dict]], str]] = {
     "segmenter": segmenter,
     "mission": mission,
     "realtime": realtime,
+    "serve": serve,
     "scale": scale,
 }
 

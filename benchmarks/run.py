@@ -30,7 +30,7 @@ if str(HERE) not in sys.path:  # run as a script or imported by the smoke test
     sys.path.insert(0, str(HERE))
 
 #: Benchmarks in the order they run; ``scale`` is left out of ``--quick``.
-BENCHMARKS = ("knn", "scoring", "planner", "segmenter", "mission", "realtime", "scale")
+BENCHMARKS = ("knn", "scoring", "planner", "segmenter", "mission", "realtime", "serve", "scale")
 QUICK_EXCLUDED = ("scale",)
 
 

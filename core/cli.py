@@ -161,6 +161,24 @@ def cmd_novelty_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from novelmap.serve import run_service
+
+    try:
+        run_service(
+            args.config,
+            overrides=args.overrides,
+            host=args.host,
+            port=args.port,
+            state=args.state,
+        )
+    except KeyboardInterrupt:
+        print(
+            "novelmap: service stopped; its sessions stay in the state directory", file=sys.stderr
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="novelmap", description="Novelty-driven data collection with drones."
@@ -216,6 +234,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="directory for novelty_eval.json/.md")
     p.set_defaults(func=cmd_novelty_eval)
+
+    p = sub.add_parser(
+        "serve",
+        help="serve a pipeline's planner over HTTP: images in, next waypoints out (docs/serve.md)",
+    )
+    _add_config_args(p)
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address to listen on (default: %(default)s, loopback)"
+    )
+    p.add_argument(
+        "--port", type=int, default=8000, help="TCP port, 0 for a free one (default: %(default)s)"
+    )
+    p.add_argument(
+        "--state", help="directory of the sessions (default: output.dir of the config + '-serve')"
+    )
+    p.set_defaults(func=cmd_serve)
 
     from novelmap.experiments_cli import add_commands
 

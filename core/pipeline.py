@@ -18,7 +18,7 @@ import contextlib
 import json
 import time
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,9 +31,19 @@ from novelmap.config import PipelineConfig, load_config
 from novelmap.errors import PluginError, UserError
 from novelmap.evaluation import evaluate_map
 from novelmap.flight import fly_mission, return_leg_start
+from novelmap.geo_output import survey_affine, survey_crs, write_mission_geodata
 from novelmap.grid import Grid
 from novelmap.heatmap import cell_novelty, heatmap_gradient
-from novelmap.interfaces import Cell, LabelledPool, MapData, MissionSpec, Observation, WorldInfo
+from novelmap.interfaces import (
+    Cell,
+    LabelledPool,
+    MapData,
+    MissionSpec,
+    Observation,
+    Planner,
+    World,
+    WorldInfo,
+)
 from novelmap.plugin_checks import check_heatmaps, check_world, guard, one_line, plugin_label
 from novelmap.preflight import RunPlan, preflight
 from novelmap.progress import Progress
@@ -42,6 +52,7 @@ from novelmap.results import RunStore, json_safe, write_json
 from novelmap.scoring import score_map
 from novelmap.seeding import derive_rng, derive_seed
 from novelmap.starts import mission_start
+from novelmap.windowed import any_labelled
 
 
 @dataclass
@@ -61,33 +72,85 @@ class RunResult:
 MIN_CALIBRATION_CELLS = 4
 
 
+@dataclass(frozen=True)
+class MissionPlan:
+    """Mission N as it will be flown: the planner that flies it and its ``MissionSpec``.
+
+    ``scored`` says whether observations carry novelty (a model exists).
+    """
+
+    planner: Planner
+    planner_name: str
+    label: str
+    spec: MissionSpec
+
+    @property
+    def scored(self) -> bool:
+        return self.spec.thresholds is not None
+
+
+@dataclass(frozen=True)
+class Learned:
+    """What the post-flight learning step produced besides the loop's new state."""
+
+    patch_novelty: np.ndarray
+    calibration: str
+    seconds_train: float
+    seconds_refit: float
+
+
+def observation_from_heatmap(cell: Cell, energy_left: int, heat: np.ndarray | None) -> Observation:
+    """What the planner sees at ``cell``: the heatmap, its mean (the cell's novelty D) and
+    its gradient; without a heatmap (no model yet) only the cell and the energy left."""
+    if heat is None:
+        return Observation(cell=cell, energy_left=energy_left)
+    return Observation(cell, energy_left, heat, cell_novelty(heat), heatmap_gradient(heat))
+
+
+def load_world(config: PipelineConfig, registry: Registry, plan: RunPlan) -> World:
+    """The world of ``plan`` loaded and checked against what ``describe()`` announced."""
+    world_label = plugin_label(registry.get("world", config.world.name))
+    with guard(world_label, "load()"):
+        world = plan.source.load()
+    check_world(world, world_label)
+    # A georeferencing the outputs could not use is found now, not after training.
+    survey_affine(world)
+    survey_crs(world)
+    if not any_labelled(world.survey.labels, world.ignore_index):
+        raise UserError(
+            f"world: the {config.world.name} world's survey has no labelled pixel; "
+            "the segmenter needs labels to train on"
+        )
+    if WorldInfo.of(world) != plan.info:
+        raise PluginError(
+            "load() gave other maps than describe() announced "
+            f"({WorldInfo.of(world)} against {plan.info})",
+            plugin=world_label,
+        )
+    return world
+
+
 class MissionLoop:
-    """Holds the run's components and carries the labelled pool from mission to mission."""
+    """Holds the run's components and carries the labelled pool from mission to mission.
+
+    The planner service (``novelmap.serve``) holds one per session, with
+    ``store=None`` and an already loaded ``world``: it plans missions with
+    :meth:`plan_mission`, scores the drone's images with :meth:`observation`,
+    picks the cells to annotate with :meth:`new_cells` and learns with
+    :meth:`learn`, the very code ``run_mission`` runs.
+    """
 
     def __init__(
         self,
         config: PipelineConfig,
         registry: Registry,
-        store: RunStore,
+        store: RunStore | None,
         progress: Progress,
         plan: RunPlan,
+        world: World | None = None,
     ):
         self.config, self.store, self.progress = config, store, progress
-        self.world_label = plugin_label(registry.get("world", config.world.name))
-        with guard(self.world_label, "load()"):
-            self.world = plan.source.load()
-        check_world(self.world, self.world_label)
-        if not (self.world.survey.labels != self.world.ignore_index).any():
-            raise UserError(
-                f"world: the {config.world.name} world's survey has no labelled pixel; "
-                "the segmenter needs labels to train on"
-            )
-        if WorldInfo.of(self.world) != plan.info:
-            raise PluginError(
-                "load() gave other maps than describe() announced "
-                f"({WorldInfo.of(self.world)} against {plan.info})",
-                plugin=self.world_label,
-            )
+        self.world = world if world is not None else load_world(config, registry, plan)
         self.grid = plan.grid
         self.calibration_grid, self.test_grid = plan.calibration_grid, plan.test_grid
         self.labels: dict[str, str] = {}
@@ -122,33 +185,51 @@ class MissionLoop:
             self.pool_cells.extend(Cell(*c) for c in store.read_path(r["mission"])["collected"])
         last = records[-1]["mission"]
         checkpoint = store.state_file(last, "segmenter.pt")
-        where = checkpoint.relative_to(store.root)
+        where_checkpoint = checkpoint.relative_to(store.root)
+        self.load_segmenter(checkpoint, lambda problem: store.damaged(where_checkpoint, problem))
+        state = store.read_state_json(last, "planners.json")
+        where_state = store.state_dir(last).relative_to(store.root) / "planners.json"
+        self.load_planners(state, lambda problem: store.damaged(where_state, problem))
+        self.restore_novelty(last, self._pool(), (records[-1]["alpha"], records[-1]["beta"]))
+
+    def load_segmenter(self, checkpoint: Path, damaged: Callable[[str], Exception]) -> None:
+        """Load a checkpoint ``save_segmenter`` wrote; ``damaged(problem)`` is the error if refused."""
         try:
             with guard(self.label(self.segmenter), "load()"):
                 self.segmenter.load(str(checkpoint))
         except UserError as exc:  # the plugin's own words on a file it cannot read
-            raise store.damaged(where, f"refused ({exc.lines[0][-200:]})") from None
-        state = store.read_state_json(last, "planners.json")
-        where = store.state_dir(last).relative_to(store.root) / "planners.json"
+            raise damaged(f"refused ({exc.lines[0][-200:]})") from None
+
+    def load_planners(self, state: dict[str, Any], damaged: Callable[[str], Exception]) -> None:
+        """Restore both planners from what :meth:`planner_state` returned."""
         for key, planner in (("planner", self.planner), ("bootstrap", self.bootstrap)):
             if not isinstance(state.get(key), dict):
-                raise store.damaged(where, f"expected an object {key!r}")
+                raise damaged(f"expected an object {key!r}")
             try:
                 planner.load_state_dict(state[key])
             except Exception as exc:
-                raise store.damaged(
-                    where,
+                raise damaged(
                     f"{self.label(planner)} refuses its {key!r} state "
-                    f"({type(exc).__name__}: {one_line(str(exc), 120)})",
+                    f"({type(exc).__name__}: {one_line(str(exc), 120)})"
                 ) from None
-        self._refit_novelty(last)
-        self.thresholds = (records[-1]["alpha"], records[-1]["beta"])
+
+    def restore_novelty(
+        self, mission: int, pool: LabelledPool, thresholds: tuple[float, float]
+    ) -> None:
+        """After loading the segmenter trained after ``mission``: refit the estimator as
+        ``learn`` did (same derived seed), take the stored thresholds, rescore the map."""
+        self._refit_novelty(mission, pool)
+        self.thresholds = thresholds
         # The oracle plans on every cell's novelty under the restored model.
         _, self.cell_novelty = self._score_map(self.grid, self.world.survey)
 
     # -- one mission ------------------------------------------------------------
-    def run_mission(self, mission: int) -> dict[str, Any]:
-        cfg, grid, survey = self.config, self.grid, self.world.survey
+    def plan_mission(
+        self, mission: int, start: Cell | None = None, energy: int | None = None
+    ) -> MissionPlan:
+        """Who flies mission ``mission`` and its spec: start (the config's unless given),
+        energy (likewise), thresholds, map novelty for the oracle, the derived rng."""
+        cfg, grid = self.config, self.grid
         model_ready = self.thresholds is not None
         planner = (
             self.planner if (model_ready or not self.planner.requires_novelty) else self.bootstrap
@@ -156,40 +237,57 @@ class MissionLoop:
         planner_name = (
             cfg.planner.name if planner is self.planner else cfg.missions.bootstrap_planner
         )
-        start = mission_start(cfg.missions.start, cfg.missions.fixed_start, grid.shape, mission)
+        if start is None:
+            start = mission_start(cfg.missions.start, cfg.missions.fixed_start, grid.shape, mission)
         spec = MissionSpec(
             grid_shape=grid.shape,
             start=start,
-            energy=cfg.missions.energy,
+            energy=cfg.missions.energy if energy is None else energy,
             mission=mission,
             thresholds=self.thresholds,
             cell_novelty=self.cell_novelty if planner.uses_map_novelty else None,
             rng=derive_rng(cfg.seed, mission, "planner"),
         )
-        self.progress.mission(mission, planner_name)
-        steps = 0
+        return MissionPlan(planner, planner_name, self.label(planner), spec)
 
-        def observe(cell: Cell, energy_left: int) -> Observation:
-            nonlocal steps
-            steps += 1
-            self.progress.step(steps, energy_left)
-            if not model_ready:
-                return Observation(cell=cell, energy_left=energy_left)
-            heat = self._score(grid.cell_image(survey, cell)[None], [cell])[0]
-            return Observation(cell, energy_left, heat, cell_novelty(heat), heatmap_gradient(heat))
+    def observation(
+        self,
+        plan: MissionPlan,
+        cell: Cell,
+        energy_left: int,
+        image: np.ndarray | Callable[[], np.ndarray],
+    ) -> Observation:
+        """The observation at ``cell``: its image ``(H, W, C)`` (or a function giving it)
+        scored by the estimator into a heatmap, its mean and its gradient, once a model exists."""
+        if not plan.scored:
+            return observation_from_heatmap(cell, energy_left, None)
+        if callable(image):
+            image = image()
+        heat = self._score(image[None], [cell])[0]
+        return observation_from_heatmap(cell, energy_left, heat)
 
-        t0 = time.perf_counter()
-        path = fly_mission(planner, spec, observe, name=self.label(planner))
-        t_fly = time.perf_counter() - t0
-
-        flown = path if cfg.missions.collect_return_path else path[: return_leg_start(path) + 1]
+    def new_cells(self, path: list[Cell]) -> list[Cell]:
+        """The cells of a flown path to annotate: not on the return leg unless
+        ``missions.collect_return_path``, not already in the pool, each once."""
+        flown = (
+            path if self.config.missions.collect_return_path else path[: return_leg_start(path) + 1]
+        )
         known = set(self.pool_cells)
-        collected = [c for c in dict.fromkeys(flown) if c not in known]
-        self.pool_cells.extend(collected)
-        pool = self._pool()
+        return [c for c in dict.fromkeys(flown) if c not in known]
 
+    def learn(
+        self,
+        mission: int,
+        pool: LabelledPool,
+        phase: Callable[[str], None] | None = None,
+        on_epoch: Callable[[int, float], None] | None = None,
+    ) -> Learned:
+        """The post-flight steps: retrain on ``pool``, refit the novelty estimator,
+        rescore the map and recalibrate alpha and beta (seeds derived from ``mission``)."""
+        cfg = self.config
+        phase = phase or self.progress.phase
         t0 = time.perf_counter()
-        self.progress.phase("training")
+        phase("training")
         with guard(self.label(self.segmenter), "fit()"):
             self.segmenter.fit(
                 pool.images,
@@ -197,16 +295,41 @@ class MissionLoop:
                 n_classes=self.world.n_classes,
                 ignore_index=self.world.ignore_index,
                 seed=derive_seed(cfg.seed, mission, "segmenter"),
-                on_epoch=self.progress.epoch,
+                on_epoch=on_epoch or self.progress.epoch,
             )
         t_train = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        self.progress.phase("refitting novelty")
-        self._refit_novelty(mission)
-        patch_novelty, self.cell_novelty = self._score_map(grid, survey)
+        phase("refitting novelty")
+        self._refit_novelty(mission, pool)
+        patch_novelty, self.cell_novelty = self._score_map(self.grid, self.world.survey)
         calibration_source = self._calibrate(pool)
         t_refit = time.perf_counter() - t0
+        return Learned(patch_novelty, calibration_source, t_train, t_refit)
+
+    def run_mission(self, mission: int) -> dict[str, Any]:
+        cfg, grid, survey = self.config, self.grid, self.world.survey
+        plan = self.plan_mission(mission)
+        start, planner_name = plan.spec.start, plan.planner_name
+        self.progress.mission(mission, planner_name)
+        steps = 0
+
+        def observe(cell: Cell, energy_left: int) -> Observation:
+            nonlocal steps
+            steps += 1
+            self.progress.step(steps, energy_left)
+            return self.observation(plan, cell, energy_left, lambda: grid.cell_image(survey, cell))
+
+        t0 = time.perf_counter()
+        path = fly_mission(plan.planner, plan.spec, observe, name=plan.label)
+        t_fly = time.perf_counter() - t0
+
+        collected = self.new_cells(path)
+        self.pool_cells.extend(collected)
+        pool = self._pool()
+        learned = self.learn(mission, pool)
+        patch_novelty, calibration_source = learned.patch_novelty, learned.calibration
+        t_train, t_refit = learned.seconds_train, learned.seconds_refit
 
         t0 = time.perf_counter()
         self.progress.phase("evaluating")
@@ -251,6 +374,21 @@ class MissionLoop:
                 "cell_novelty": self.cell_novelty.astype(np.float32),
                 "patch_novelty": patch_novelty.astype(np.float16),
             }
+            # GeoTIFFs, GeoJSON and a QGroundControl plan where the survey is georeferenced;
+            # written into the mission's folder before the commit, like the other files.
+            write_mission_geodata(
+                self.store.mission_dir(mission),
+                self.world,
+                grid,
+                prediction,
+                self.cell_novelty,
+                patch_novelty,
+                path,
+                collected,
+                planner_name,
+                mission,
+                cfg.evaluation.map,
+            )
         self.store.commit_mission(
             record, [list(c) for c in path], [list(c) for c in collected], maps, self._write_state
         )
@@ -280,10 +418,10 @@ class MissionLoop:
         with guard(label, "score()"):
             return score_map(_CheckedEstimator(self), grid, data, self.config.evaluation.batch_size)
 
-    def _refit_novelty(self, mission: int) -> None:
+    def _refit_novelty(self, mission: int, pool: LabelledPool) -> None:
         with guard(self.label(self.estimator), "fit()"):
             self.estimator.fit(
-                self._pool(),
+                pool,
                 self.segmenter,
                 grid=self.grid,
                 seed=derive_seed(self.config.seed, mission, "novelty"),
@@ -330,13 +468,12 @@ class MissionLoop:
             "calibration map and the segmenter held too few cells out)"
         )
 
-    def _write_state(self, directory: Path) -> None:
+    def save_segmenter(self, path: Path) -> None:
         with guard(self.label(self.segmenter), "save()"):
-            self.segmenter.save(str(directory / "segmenter.pt"))
-        if self.config.output.checkpoints:
-            mission_dir = directory.parent
-            with guard(self.label(self.segmenter), "save()"):
-                self.segmenter.save(str(mission_dir / "segmenter.pt"))
+            self.segmenter.save(str(path))
+
+    def planner_state(self) -> dict[str, Any]:
+        """Both planners' ``state_dict()``, JSON-safe: what ``load_planners`` restores."""
         state = {}
         for key, planner in (("planner", self.planner), ("bootstrap", self.bootstrap)):
             with guard(self.label(planner), "state_dict()"):
@@ -344,7 +481,13 @@ class MissionLoop:
                 json.dumps(
                     state[key], allow_nan=False
                 )  # what JSON cannot hold is the plugin's fault
-        write_json(directory / "planners.json", state)
+        return state
+
+    def _write_state(self, directory: Path) -> None:
+        self.save_segmenter(directory / "segmenter.pt")
+        if self.config.output.checkpoints:
+            self.save_segmenter(directory.parent / "segmenter.pt")
+        write_json(directory / "planners.json", self.planner_state())
 
 
 class _CheckedEstimator:

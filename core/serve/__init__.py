@@ -1,0 +1,15 @@
+"""The planner service: ``novelmap serve CONFIG`` answers a drone's images with waypoints.
+
+A companion computer posts the image it took at its current cell and gets
+the next cell back (``docs/serve.md``). The service holds, per session, the
+segmenter, the novelty estimator and the planners of a pipeline config, and
+runs the pipeline's own mission steps (``novelmap.pipeline.MissionLoop``,
+``novelmap.flight.Flight``), so a replayed world flies what ``novelmap run``
+flies. Sessions persist in a state directory across restarts.
+"""
+
+from __future__ import annotations
+
+from novelmap.serve.server import default_state_dir, prepare, run_service
+
+__all__ = ["default_state_dir", "prepare", "run_service"]

@@ -1,0 +1,169 @@
+"""``novelmap serve``: the checks of ``novelmap run``, then the HTTP server on one socket."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import novelmap
+from novelmap.config import load_config
+from novelmap.errors import UserError
+from novelmap.pipeline import MissionLoop, load_world
+from novelmap.preflight import preflight
+from novelmap.progress import Progress
+from novelmap.registry import Registry, get_registry
+from novelmap.serve.store import StateStore
+
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+
+def default_state_dir(output_dir: str) -> str:
+    return f"{output_dir.rstrip('/')}-serve"
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port`` (port 0: a free one); ``UserError`` if refused."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    # IPPROTO_TCP explicitly: asyncio turns Nagle's algorithm off only on sockets that
+    # say so, and with it on, a keep-alive answer waits ~40 ms for the client's delayed ACK.
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # inherited by accepted ones
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError as exc:
+        sock.close()
+        raise UserError(
+            f"--host {host} --port {port}: cannot listen there ({exc.strerror})"
+        ) from None
+    except (OverflowError, socket.gaierror) as exc:
+        sock.close()
+        raise UserError(
+            f"--host {host} --port {port}: not an address to listen on ({exc})"
+        ) from None
+    return sock
+
+
+class Stopped(Exception):
+    """SIGTERM: stop the server and return normally."""
+
+
+def _stop(signum: int, frame: Any) -> None:
+    raise Stopped
+
+
+def prepare(
+    config: Any,
+    overrides: list[str] | tuple[str, ...] = (),
+    state: str | Path | None = None,
+    registry: Registry | None = None,
+    before_claim: Callable[[], None] | None = None,
+):
+    """Everything before the server listens: config, pre-flight, state directory, world.
+
+    Returns ``(service, store)``; the store is locked. Raises ``UserError``
+    (exit 2) or ``PluginError`` (exit 3) with nothing written on failure.
+    ``before_claim`` runs once the config has passed its checks, before the
+    state directory is created (``run_service`` binds its socket there).
+    """
+    from novelmap.serve.sessions import Service
+
+    registry = registry or get_registry()
+    cfg = load_config(config, overrides, registry)
+    plan = preflight(cfg, registry)
+    root = Path(state) if state is not None else Path(default_state_dir(cfg.output.dir))
+    store = StateStore(root)
+    store.check_claimable()
+    if before_claim is not None:
+        before_claim()
+    created = not root.exists()
+    store.claim()
+    try:
+        store.lock()
+        try:
+            if cfg.threads:
+                import torch
+
+                torch.set_num_threads(cfg.threads)  # for the service's lifetime
+            world = load_world(cfg, registry, plan)
+            # A plugin that cannot even be built is found now, not at the first session.
+            MissionLoop(cfg, registry, None, Progress(0, enabled=False), plan, world=world)
+            store.begin(cfg.to_dict(), cfg.config_hash(), novelmap.__version__)
+            service = Service(cfg, registry, plan, world, store)
+        except BaseException:
+            store.unlock()
+            raise
+    except BaseException:
+        if created:
+            store.unclaim()
+        raise
+    return service, store
+
+
+def run_service(
+    config: Any,
+    *,
+    overrides: list[str] | tuple[str, ...] = (),
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    state: str | Path | None = None,
+    registry: Registry | None = None,
+    log_level: str = "warning",
+    announce: Callable[[str], None] | None = None,
+) -> None:
+    """Check, then serve until SIGINT/SIGTERM; sessions stay in the state directory."""
+    import uvicorn
+
+    from novelmap.serve.app import create_app
+
+    sockets: list[socket.socket] = []
+    try:
+        service, store = prepare(
+            config, overrides, state, registry, lambda: sockets.append(bind(host, port))
+        )
+    except BaseException:
+        for sock in sockets:
+            sock.close()
+        raise
+    sock = sockets[0]
+    try:
+        bound = sock.getsockname()
+        url_host = f"[{bound[0]}]" if ":" in bound[0] else bound[0]
+        say = announce or (lambda text: print(text, flush=True))
+
+        def started() -> None:  # uvicorn handles SIGINT and SIGTERM from here on
+            say(f"novelmap: serving on http://{url_host}:{bound[1]} (state in {store.root})")
+            if host not in LOOPBACK:
+                print(
+                    f"novelmap: warning: listening on {host}: the API has no authentication; "
+                    "anyone who reaches this port can fly your sessions",
+                    file=sys.stderr,
+                )
+
+        server = uvicorn.Server(
+            uvicorn.Config(
+                create_app(service, on_startup=started),
+                log_level=log_level,
+                access_log=False,
+                lifespan="on",
+            )
+        )
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _stop) if main else None
+        try:
+            server.run(sockets=[sock])
+        except Stopped:
+            pass
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, previous)
+    finally:
+        service.close()
+        store.unlock()
+        sock.close()

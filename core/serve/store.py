@@ -1,0 +1,214 @@
+"""The service's state directory: ownership, the lock, one commit point per event.
+
+::
+
+    STATE_DIR/
+      .novelmap-serve              marker: novelmap created this directory (written first)
+      .lock                        held (flock) by the running service; names its pid and host
+      config.yaml                  the resolved config the sessions belong to
+      service.json                 its config hash and the novelmap version
+      sessions/<id>/session.json   the session: missions, steps, pool, model, retrain status
+      sessions/<id>/images/R_C.npy the first image the drone took at cell (R, C)
+      sessions/<id>/labels/R_C.npy the labels uploaded for that cell
+      sessions/<id>/missions/NNN/heat/KKKK.npy  the novelty heatmap of step KKKK (replay)
+      sessions/<id>/models/KKKK/segmenter.pt    the segmenter of retrain KKKK (last two kept)
+
+Commit point: an event (a session or mission opened, an image observed, a
+mission ended, labels uploaded, a retrain finished) writes its files first,
+each atomically (``novelmap.results.atomic_write``: a temporary name, then a
+rename), and rewrites ``session.json`` last: that rename is the commit.
+Files an interrupted event left behind are not referenced by ``session.json``
+and are overwritten or removed later; temporary files are removed when the
+service opens the directory.
+
+Ownership, as for run directories: novelmap writes only into a directory that
+is new, empty or carries this marker; the lock is an ``flock`` the kernel
+releases when the service dies, so a second service on the same directory is
+refused and a killed one is simply taken over.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import re
+import shutil
+import socket
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from novelmap.errors import DamagedRunError, UserError
+from novelmap.results import atomic_write, json_safe, write_json, write_text
+
+MARKER = ".novelmap-serve"
+LOCK = ".lock"
+CONFIG = "config.yaml"
+SERVICE = "service.json"
+SESSIONS = "sessions"
+SESSION = "session.json"
+SESSION_ID = re.compile(r"^[a-z0-9]{1,32}$")
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)  # the umask can only be read by setting it; restore it at once
+    os.umask(mask)
+    return mask
+
+
+class StateStore:
+    """Reads and writes one service state directory; the only code that knows its layout."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        self._lock_fd: int | None = None
+
+    def damaged(self, name: str | Path, problem: str) -> DamagedRunError:
+        return DamagedRunError(
+            f"{self.root / name}: {problem}; the service state cannot be read back: "
+            f"move or delete {self.root}, or serve with another --state"
+        )
+
+    # -- ownership and the lock ---------------------------------------------------
+    @property
+    def is_state(self) -> bool:
+        return (self.root / MARKER).is_file()
+
+    def check_claimable(self) -> None:
+        if self.root.exists() and not self.root.is_dir():
+            raise UserError(f"{self.root}: exists and is not a directory")
+        if self.root.is_dir() and not self.is_state and any(self.root.iterdir()):
+            raise UserError(
+                f"{self.root}: not a novelmap service state directory (no {MARKER} marker) and "
+                "not empty; novelmap writes only into new, empty or its own: choose another --state"
+            )
+
+    def claim(self) -> None:
+        self.check_claimable()
+        self.root.mkdir(parents=True, exist_ok=True)
+        if not self.is_state:
+            from novelmap import __version__
+
+            write_json(self.root / MARKER, {"novelmap_version": __version__})
+
+    def unclaim(self) -> None:
+        """Remove a directory ``claim`` created when the service stops before writing anything."""
+        if self.is_state and {p.name for p in self.root.iterdir()} <= {MARKER, LOCK}:
+            shutil.rmtree(self.root)
+
+    def lock(self) -> None:
+        """Hold the directory for this process; a second service is refused in one line."""
+        path = self.root / LOCK
+        if path.is_symlink():
+            path.unlink()
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666 & ~_umask())
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            owner = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            raise UserError(
+                f"{self.root}: in use by {owner[:200]}; stop that service, or use another --state"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
+        self._lock_fd = fd
+
+    def unlock(self) -> None:
+        if self._lock_fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._lock_fd, 0)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    # -- the config ---------------------------------------------------------------
+    def stored_hash(self) -> str | None:
+        path = self.root / SERVICE
+        if not path.is_file():
+            return None
+        data = self._read_json(Path(SERVICE))
+        if not isinstance(data.get("config_hash"), str):
+            raise self.damaged(SERVICE, "has no config_hash")
+        return data["config_hash"]
+
+    def begin(self, config: dict[str, Any], config_hash: str, version: str) -> None:
+        """Record the config; refuse a directory holding another config's sessions."""
+        old = self.stored_hash()
+        if old is not None and old != config_hash:
+            raise UserError(
+                f"{self.root}: holds sessions of another config (hash {old}, this one "
+                f"{config_hash}); serve that config, or use another --state"
+            )
+        self.tidy()
+        write_text(self.root / CONFIG, yaml.safe_dump(config, sort_keys=False))
+        write_json(self.root / SERVICE, {"config_hash": config_hash, "novelmap_version": version})
+
+    def tidy(self) -> None:
+        """Remove temporary files an interrupted write left behind."""
+        for tmp in self.root.rglob(".*.tmp"):
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
+
+    # -- sessions -------------------------------------------------------------------
+    def session_dir(self, sid: str) -> Path:
+        if not SESSION_ID.match(sid):
+            raise ValueError(f"not a session id: {sid!r}")
+        return self.root / SESSIONS / sid
+
+    def session_ids(self) -> list[str]:
+        base = self.root / SESSIONS
+        if not base.is_dir():
+            return []
+        return sorted(
+            d.name for d in base.iterdir() if SESSION_ID.match(d.name) and (d / SESSION).is_file()
+        )
+
+    def read_session(self, sid: str) -> dict[str, Any]:
+        return self._read_json(Path(SESSIONS) / sid / SESSION)
+
+    def commit_session(self, sid: str, data: dict[str, Any]) -> None:
+        """Rewrite ``session.json`` atomically: the commit point of every event."""
+        write_json(self.session_dir(sid) / SESSION, json_safe(data))
+
+    def write_array(self, sid: str, name: str, array: np.ndarray) -> None:
+        atomic_write(
+            self.session_dir(sid) / name,
+            lambda fh: np.save(fh, array, allow_pickle=False),
+            mode="wb",
+        )
+
+    def read_array(self, sid: str, name: str) -> np.ndarray:
+        rel = Path(SESSIONS) / sid / name
+        try:
+            return np.load(self.root / rel, allow_pickle=False)
+        except FileNotFoundError:
+            raise self.damaged(rel, "missing") from None
+        except (ValueError, OSError, EOFError) as exc:
+            raise self.damaged(rel, f"not a readable .npy ({str(exc)[:80]})") from None
+
+    def path(self, sid: str, name: str) -> Path:
+        return self.session_dir(sid) / name
+
+    def remove(self, sid: str, name: str) -> None:
+        target = self.session_dir(sid) / name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target, ignore_errors=True)
+        else:
+            target.unlink(missing_ok=True)
+
+    def _read_json(self, rel: Path) -> dict[str, Any]:
+        try:
+            data = json.loads((self.root / rel).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise self.damaged(rel, "missing") from None
+        except (ValueError, UnicodeDecodeError):
+            raise self.damaged(rel, "not valid JSON") from None
+        except OSError as exc:
+            raise self.damaged(rel, f"not readable ({exc.strerror})") from None
+        if not isinstance(data, dict):
+            raise self.damaged(rel, "expected a JSON object")
+        return data
