@@ -48,6 +48,7 @@ from novelmap.registry import Registry, get_registry
 from novelmap.results import MARKER, RUN_JSON, write_text
 from novelmap.scoring import cell_heatmap
 from novelmap.summary import (
+    NOT_AVAILABLE,
     Method,
     RunData,
     Summary,
@@ -57,6 +58,7 @@ from novelmap.summary import (
     group_methods,
     load_runs,
     markdown_tables,
+    revisited_cells,
     summarize_runs,
 )
 
@@ -544,12 +546,14 @@ def _page(
 
 def _run_table(run: RunData) -> list[str]:
     lines = [
-        "| mission | planner | labelled images | mIoU | alpha | beta |",
-        "|---|---|---|---|---|---|",
+        "| mission | planner | labelled images | mIoU | alpha | beta | cells re-flown |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for r in run.records:
+    for r, revisited in zip(run.records, revisited_cells(run.records), strict=True):
         cells = [r.get("miou"), r.get("alpha"), r.get("beta")]
         text = [f"{v:.3f}" if isinstance(v, int | float) else "–" for v in cells]
+        # Records written before the field existed lack it.
+        text.append(NOT_AVAILABLE if revisited is None else f"{revisited:.0f}")
         lines.append(
             f"| {r['mission']} | {r.get('planner', '')} | {r.get('labelled_images', '')} | "
             + " | ".join(text)

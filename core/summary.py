@@ -23,8 +23,16 @@ Student-t confidence interval over a method's runs; one run has no interval):
   under the model the mission flew with (``missions/k-1/maps.npz``
   ``cell_novelty``) is above that model's beta (record k-1); the share of them
   annotated in mission k (``path.json`` ``collected``), summed over missions.
-  **vs oracle**: a run's share divided by that of the oracle run whose config
-  is the same except for the planner; needs the oracle in the matrix.
+  **Catch ratio** (vs oracle): a run's share divided by that of the oracle run
+  whose config is the same except for the planner (same world, seed,
+  estimator, starts and energy), then mean and interval over the method's
+  paired runs (runs paired: how many had such an oracle run with a share above
+  0); needs the oracle in the matrix. The goal for ipp is a catch ratio of at
+  least 70 % (0.70); the table says whether the mean reaches it.
+* **Cells re-flown**: the record's ``revisited_cells``, the distinct cells a
+  mission flew that an earlier mission had annotated (mean over runs per
+  mission; all missions: each run's sum). Records written before the field
+  existed lack it: n/a.
 * **Class balance**: each class's share of the labelled pixels after the last
   mission (``pool_class_pixels``), and their entropy divided by log(number of
   classes): 1 is perfectly balanced, 0 is one class only.
@@ -59,6 +67,10 @@ from novelmap.results import CONFIG, METRICS, RunStore, write_text
 
 CONFIDENCE = 0.95
 ORACLE = "oracle"
+#: The catch ratio (vs oracle) ipp is meant to reach.
+CATCH_RATIO_GOAL = 0.70
+#: What the tables show where the records predate a field.
+NOT_AVAILABLE = "n/a"
 #: The status of a complete run that does not read back.
 DAMAGED = "damaged"
 
@@ -370,6 +382,16 @@ def high_novelty_catch(run: RunData) -> tuple[int, int] | None:
     return (caught, high) if used else None
 
 
+def revisited_cells(records: Sequence[dict[str, Any]]) -> list[float | None]:
+    """Each record's ``revisited_cells`` (``None`` where the record lacks it)."""
+    out: list[float | None] = []
+    for r in records:
+        v = r.get("revisited_cells")
+        ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        out.append(float(v) if ok else None)
+    return out
+
+
 def _rate(counts: tuple[int, int] | None) -> float | None:
     if counts is None or counts[1] == 0:
         return None
@@ -413,6 +435,10 @@ class MethodSummary:
     auc: Interval | None
     catch_rate: Interval | None
     catch_vs_oracle: Interval | None
+    #: Per mission, the mean ``revisited_cells`` (``None``: no run's record has it).
+    revisited: list[Interval | None]
+    #: Each run's ``revisited_cells`` summed over its missions (runs whose records all have it).
+    revisited_total: Interval | None
     class_share: dict[str, Interval | None]
     class_entropy: Interval | None
     is_lawnmower: bool
@@ -533,6 +559,9 @@ def _summarize_method(
         oracle = oracle_rates.get(_config_without_planner(run))
         if rate is not None and oracle:
             relative.append(rate / oracle)
+    revisits = [revisited_cells(r.records) for r in runs]
+    revisited = [mean_interval([v[k] for v in revisits if len(v) > k]) for k in range(missions)]
+    totals = [sum(v) for v in revisits if v and all(x is not None for x in v)]
     balances = [class_balance(r.records) for r in runs]
     balances = [b for b in balances if b is not None]
     planners = {r.planner for r in runs}
@@ -550,6 +579,8 @@ def _summarize_method(
         auc=auc,
         catch_rate=mean_interval(rates),
         catch_vs_oracle=mean_interval(relative),
+        revisited=revisited,
+        revisited_total=mean_interval(totals),
         class_share={c: mean_interval([b[0].get(c, 0.0) for b in balances]) for c in class_names},
         class_entropy=mean_interval([b[1] for b in balances]),
         is_lawnmower=bool(planners) and all("lawnmower" in p for p in planners),
@@ -599,6 +630,10 @@ def summary_rows(summary: Summary) -> list[dict[str, Any]]:
         row.update(_interval_columns("auc", m.auc))
         row.update(_interval_columns("high_novelty_caught", m.catch_rate))
         row.update(_interval_columns("caught_vs_oracle", m.catch_vs_oracle))
+        row["catch_pairs"] = 0 if m.catch_vs_oracle is None else m.catch_vs_oracle.n
+        for k in range(summary.missions):
+            row.update(_interval_columns(f"revisited_m{k + 1}", m.revisited[k]))
+        row.update(_interval_columns("revisited_total", m.revisited_total))
         row.update(_interval_columns("class_entropy", m.class_entropy))
         for c in summary.class_names:
             share = m.class_share.get(c)
@@ -626,6 +661,10 @@ def fmt(value: Interval | None, digits: int = 3, percent: bool = False) -> str:
     if value.half_width is not None:
         text += f" ± {value.half_width * scale:.{digits}f}"
     return text + unit
+
+
+def _or_na(text: str, value: Interval | None) -> str:
+    return NOT_AVAILABLE if value is None else text
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -669,16 +708,53 @@ def markdown_tables(summary: Summary) -> list[str]:
         ["method", f"images to mIoU ≥ {summary.target:g}", "vs best lawnmower", auc_head], rows
     )
 
-    lines += ["### High-novelty cells caught", ""]
+    lines += [
+        "### Cells re-flown",
+        "",
+        "Distinct cells each mission flew that an earlier mission had annotated "
+        f"(`revisited_cells`; {NOT_AVAILABLE}: the records predate the field).",
+        "",
+    ]
     rows = []
     for m in ms:
-        vs = (
-            "1 (oracle)"
-            if m.is_oracle and m.catch_vs_oracle is not None
-            else fmt(m.catch_vs_oracle, 2)
+        cells = [_or_na(fmt(m.revisited[k], 1), m.revisited[k]) for k in range(summary.missions)]
+        rows.append(
+            [m.label, str(m.n_runs)]
+            + cells
+            + [_or_na(fmt(m.revisited_total, 1), m.revisited_total)]
         )
-        rows.append([m.label, fmt(m.catch_rate, 1, percent=True), vs])
-    lines += _table(["method", "caught", "vs oracle"], rows)
+    lines += _table(
+        ["method", "n"] + [f"mission {k + 1}" for k in range(summary.missions)] + ["all missions"],
+        rows,
+    )
+
+    lines += [
+        "### High-novelty cells caught",
+        "",
+        "Catch ratio: the share caught divided by the share the oracle run of the same config "
+        f"caught, mean over the paired runs; the goal is at least {CATCH_RATIO_GOAL:.0%}.",
+        "",
+    ]
+    rows = []
+    for m in ms:
+        ratio = m.catch_vs_oracle
+        if m.is_oracle and ratio is not None:
+            vs, goal = "1 (oracle)", "–"
+        else:
+            vs = fmt(ratio, 2)
+            goal = "–" if ratio is None else ("yes" if ratio.mean >= CATCH_RATIO_GOAL else "no")
+        pairs = "0" if ratio is None else str(ratio.n)
+        rows.append([m.label, fmt(m.catch_rate, 1, percent=True), vs, pairs, goal])
+    lines += _table(
+        [
+            "method",
+            "caught",
+            "vs oracle (catch ratio)",
+            "runs paired",
+            f"catch ratio ≥ {CATCH_RATIO_GOAL:.2f}",
+        ],
+        rows,
+    )
 
     lines += ["### Class balance of the labelled pool after the last mission", ""]
     rows = [

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from support_planners import check_path, fly
+from support_planners import check_path, fly, make_spec
 
 from novelmap.errors import UserError
+from novelmap.flight import fly_mission
 from novelmap.grid import manhattan
-from novelmap.interfaces import Cell
+from novelmap.interfaces import Cell, MissionMemory, Observation
 from novelmap_planners.big_lawnmower import BigLawnmowerPlanner, nearest_corner
 from novelmap_planners.small_lawnmower import (
     VARIANTS,
@@ -22,7 +23,7 @@ from novelmap_planners.small_lawnmower import (
     plan_sweep,
     tour_costs,
 )
-from novelmap_planners.sweeps import Rectangle, boustrophedon
+from novelmap_planners.sweeps import Rectangle, boustrophedon, sweep_ends
 
 # -- sweeps ----------------------------------------------------------------------
 
@@ -50,6 +51,7 @@ def test_boustrophedon_visits_each_cell_once_by_single_moves(top, left, h, w, va
     axis, corner = variant
     cells = boustrophedon(rect, axis, corner)
     assert cells[0] == rect.corner(corner)
+    assert sweep_ends(rect, axis, corner) == (cells[0], cells[-1])
     assert sorted(cells) == sorted(itertools.product(range(top, top + h), range(left, left + w)))
     assert all(manhattan(a, b) == 1 for a, b in zip(cells, cells[1:], strict=False))
 
@@ -151,6 +153,127 @@ def test_small_lawnmower_covers_its_rectangle_without_gaps(rows, cols, data):
 
 def test_small_lawnmower_without_energy_stays_home():
     assert fly(SmallLawnmowerPlanner(), (4, 4), (2, 1), 0, field=None) == [Cell(2, 1)]
+
+
+def mask(shape, cells):
+    m = np.zeros(shape, dtype=bool)
+    for c in cells:
+        m[c] = True
+    return m
+
+
+def flown_annotated(plan, home, annotated):
+    return sum(1 for c in set(plan.tour(home)) if annotated[c])
+
+
+def test_small_lawnmower_slides_its_strip_off_annotated_cells():
+    # 1 x 9, home (0, 4), 8 moves: every 1 x 5 strip through home fits (4 + 4 moves);
+    # the plain rule centres it on cols 2..6. Cols 2 and 3 were annotated before:
+    # only the strip with home at its west end, cols 4..8, avoids them.
+    annotated = mask((1, 9), [(0, 2), (0, 3)])
+    assert plan_sweep((1, 9), (0, 4), 8).rect == Rectangle(0, 2, 1, 5)
+    plan = plan_sweep((1, 9), (0, 4), 8, annotated=annotated)
+    assert (plan.rect, plan.cost) == (Rectangle(0, 4, 1, 5), 8)
+    assert flown_annotated(plan, (0, 4), annotated) == 0
+
+
+def test_small_lawnmower_takes_the_clean_rectangle_next_to_home():
+    # 3 x 4, home (0, 1), 8 moves: the plain rule sweeps rows 0-1, cols 0-2 (2 x 3).
+    # With (0, 0), (0, 2) and (1, 0) annotated every rectangle of 6 cells through
+    # home holds one; the only clean tour is the 2 x 3 just south of home (rows 1-2,
+    # cols 1-3), entered at its NW corner: 1 + 5 + 2 = 8 moves.
+    annotated = mask((3, 4), [(0, 0), (0, 2), (1, 0)])
+    assert plan_sweep((3, 4), (0, 1), 8).rect == Rectangle(0, 0, 2, 3)
+    plan = plan_sweep((3, 4), (0, 1), 8, annotated=annotated)
+    assert (plan.rect, plan.axis, plan.corner, plan.cost) == (
+        Rectangle(1, 1, 2, 3),
+        "rows",
+        "nw",
+        8,
+    )
+    assert plan.tour((0, 1)) == [
+        (0, 1), (1, 1), (1, 2), (1, 3), (2, 3), (2, 2), (2, 1), (1, 1), (0, 1)
+    ]  # fmt: skip
+    # The planner reads the mission's memory, and flies the plain rule without it.
+    spec = make_spec((3, 4), (0, 1), 8, None, annotated=annotated)
+    assert fly_mission(SmallLawnmowerPlanner(), spec, _blind) == plan.tour((0, 1))
+    plain = plan_sweep((3, 4), (0, 1), 8).tour((0, 1))
+    off = SmallLawnmowerPlanner(avoid_annotated=False)
+    assert fly_mission(off, spec, _blind) == plain
+    assert fly(SmallLawnmowerPlanner(), (3, 4), (0, 1), 8, None) == plain  # no memory
+
+
+def _blind(cell, energy_left):
+    """The camera before any model exists: no novelty."""
+    return Observation(cell=cell, energy_left=energy_left)
+
+
+def test_small_lawnmower_prefers_the_least_overlap_when_none_is_clean():
+    # Home (1, 1) in mission 1's strip (rows 1-2, cols 0-2): every rectangle of 6
+    # cells through home re-flies some of it. The plain rule's rows 0-1, cols 0-2
+    # re-flies 3; shifted one column east (rows 0-1, cols 1-3) only home and (1, 2).
+    annotated = mask((4, 4), [(r, c) for r in (1, 2) for c in (0, 1, 2)])
+    plain = plan_sweep((4, 4), (1, 1), 8)
+    assert plain.rect == Rectangle(0, 0, 2, 3)
+    plan = plan_sweep((4, 4), (1, 1), 8, annotated=annotated)
+    assert (plan.rect, plan.cost) == (Rectangle(0, 1, 2, 3), 6)
+    assert flown_annotated(plan, (1, 1), annotated) == 2 < flown_annotated(plain, (1, 1), annotated)
+
+
+def test_small_lawnmower_without_annotated_cells_keeps_the_plain_rule():
+    assert plan_sweep((6, 6), (2, 3), 20, annotated=np.zeros((6, 6), bool)) == plan_sweep(
+        (6, 6), (2, 3), 20
+    )
+    assert MissionMemory.empty((6, 6)).annotated.sum() == 0
+    with pytest.raises(ValueError, match=r"expected a \(6, 6\) mask"):
+        plan_sweep((6, 6), (2, 3), 20, annotated=np.zeros((5, 6), bool))
+
+
+def brute_force_least_annotated(grid_shape, home, energy, area, annotated):
+    """Fewest annotated cells flown over every flown tour of ``area`` cells through or
+    next to home that fits."""
+    rows, cols = grid_shape
+    best = None
+    for h in range(1, rows + 1):
+        if area % h or area // h > cols:
+            continue
+        w = area // h
+        for top, left in itertools.product(range(rows - h + 1), range(cols - w + 1)):
+            rect = Rectangle(top, left, h, w)
+            gap = max(0, top - home[0], home[0] - rect.bottom)
+            gap += max(0, left - home[1], home[1] - rect.right)
+            if gap > 1:
+                continue
+            for axis, corner in VARIANTS:
+                tour = SweepPlan(rect, axis, corner, 0).tour(home)
+                if len(tour) - 1 <= energy:
+                    n = sum(1 for c in set(tour) if annotated[c])
+                    best = n if best is None else min(best, n)
+    return best
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 7), st.data())
+def test_small_lawnmower_re_flies_the_fewest_annotated_cells(rows, cols, data):
+    home = (data.draw(st.integers(0, rows - 1)), data.draw(st.integers(0, cols - 1)))
+    energy = data.draw(st.integers(0, 30))
+    seed = data.draw(st.integers(0, 2**16))
+    annotated = np.random.default_rng(seed).random((rows, cols)) < data.draw(st.floats(0, 1))
+    plain = plan_sweep((rows, cols), home, energy)
+    plan = plan_sweep((rows, cols), home, energy, annotated=annotated)
+    # Same area, same energy rule; home inside or one move outside an edge.
+    assert plan.rect.area == plain.rect.area
+    assert plan.cost == len(plan.tour(home)) - 1 <= energy
+    assert plan.rect.top >= 0 and plan.rect.bottom < rows
+    assert plan.rect.left >= 0 and plan.rect.right < cols
+    gap = max(0, plan.rect.top - home[0], home[0] - plan.rect.bottom)
+    gap += max(0, plan.rect.left - home[1], home[1] - plan.rect.right)
+    assert gap <= 1
+    least = brute_force_least_annotated((rows, cols), home, energy, plan.rect.area, annotated)
+    assert flown_annotated(plan, home, annotated) == least
+    assert least <= flown_annotated(plain, home, annotated)
+    if flown_annotated(plain, home, annotated) == least:
+        assert plan == plain  # ties: the plain rule's choice first
 
 
 # -- big lawnmower -----------------------------------------------------------------------

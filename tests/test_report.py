@@ -69,8 +69,9 @@ def test_run_report(matrix_dir, tmp_path):
         "maps_mission2.png",
         "novel_cell_mission2.png",
     ]
-    assert "| mission | planner | labelled images | mIoU | alpha | beta |" in text
+    assert "| mission | planner | labelled images | mIoU | alpha | beta | cells re-flown |" in text
     assert "| 1 | ipp |" in text
+    assert re.search(r"\| 3 \| ipp \|[^\n]* \| n/a \|", text)  # fake records predate the field
 
 
 def test_the_most_novel_visit_uses_the_model_the_mission_flew_with(matrix_dir):

@@ -13,13 +13,16 @@ from novelmap.errors import UserError
 from novelmap.summary import (
     class_balance,
     images_to_target,
+    markdown_tables,
     mean_interval,
     mean_over_range,
     summarize,
+    summary_rows,
     write_summary,
 )
 
 T_975_2 = 4.302652729911275  # Student t, 97.5 % quantile, 2 degrees of freedom (tables)
+T_975_1 = 12.706204736174707  # the same, 1 degree of freedom
 # Novelty of the 2 x 2 cells after missions 1 and 2, and the beta of each model:
 # after mission 1 the high cells are (0, 0) and (1, 0); after mission 2 only (0, 1).
 NOVELTY = [np.array([[0.9, 0.1], [0.8, 0.2]]), np.array([[0.1, 0.7], [0.2, 0.6]]), np.zeros((2, 2))]
@@ -34,11 +37,14 @@ def _config(planner, seed):
     }
 
 
-def _records(mious, labelled, pixels=None, planner="ipp"):
-    return [
+def _records(mious, labelled, pixels=None, planner="ipp", revisited=None):
+    records = [
         record(k + 1, m, n, beta=b, pixels=pixels, planner=planner)
         for k, (m, n, b) in enumerate(zip(mious, labelled, BETAS, strict=False))
     ]
+    for rec, v in zip(records, revisited or [], strict=False):
+        rec["revisited_cells"] = v
+    return records
 
 
 def _add(
@@ -52,13 +58,14 @@ def _add(
     novelty=True,
     pixels=None,
     complete=True,
+    revisited=None,
 ):
     name = f"planner.name={planner}__seed={seed}"
     collected = collected or [[(0, 0)], [], []]
     write_run(
         root / name,
         _config(planner, seed),
-        _records(mious, labelled, pixels, planner),
+        _records(mious, labelled, pixels, planner, revisited),
         collected=collected,
         cell_novelty=NOVELTY if novelty else None,
         complete=complete,
@@ -235,6 +242,55 @@ def test_high_novelty_cells_caught_and_relative_to_the_oracle(matrix_dir):
     assert m["planner=ipp"].catch_vs_oracle.n == 2
     assert m["planner=small_lawnmower"].catch_rate.mean == 0.0
     assert m["planner=big_lawnmower"].catch_rate is None  # stored no novelty maps
+
+
+def test_catch_ratio_table_pairs_runs_and_states_the_goal(matrix_dir):
+    s = summarize(matrix_dir)
+    text = "\n".join(markdown_tables(s))
+    assert (
+        "| method | caught | vs oracle (catch ratio) | runs paired | catch ratio ≥ 0.70 |" in text
+    )
+    # ipp: ratios 1/3 and 1 (seeds 0 and 1), mean 0.667 < 0.70; t(1) = 12.706, s = 0.471.
+    assert "| planner=ipp | 55.6 ± 95.6 % | 0.67 ± 4.24 | 2 | no |" in text
+    assert "| planner=small_lawnmower | 0.0 ± 0.0 % | 0.00 ± 0.00 | 2 | no |" in text
+    assert "| planner=oracle | 100.0 ± 0.0 % | 1 (oracle) | 2 | – |" in text
+    assert "| planner=big_lawnmower | – | – | 0 | – |" in text  # no novelty maps
+    assert "| images to mIoU ≥ 0.5 |" in text
+    rows = {r["method"]: r for r in summary_rows(s)}
+    assert rows["planner=ipp"]["catch_pairs"] == 2
+    assert rows["planner=ipp"]["caught_vs_oracle_mean"] == pytest.approx(2 / 3)
+
+
+def test_cells_re_flown_per_mission_and_n_a_for_older_records(tmp_path):
+    runs = []
+    _add(runs, tmp_path, "ipp", 0, [0.3, 0.5, 0.6], [10, 20, 30], revisited=[0, 3, 5])
+    _add(runs, tmp_path, "ipp", 1, [0.3, 0.5, 0.6], [10, 20, 30], revisited=[0, 1, 2])
+    _add(runs, tmp_path, "small_lawnmower", 0, [0.3, 0.4, 0.5], [10, 20, 30])  # older records
+    _add(runs, tmp_path, "big_lawnmower", 0, [0.3, 0.4, 0.5], [10, 20, 30], revisited=[0, 4])
+    write_matrix(tmp_path, runs)
+    s = summarize(tmp_path)
+    m = _by_label(s)
+    ipp = m["planner=ipp"]
+    assert [v.mean for v in ipp.revisited] == [0, 2, 3.5]
+    assert ipp.revisited[1].half_width == pytest.approx(T_975_1 * math.sqrt(2) / math.sqrt(2))
+    assert ipp.revisited_total.mean == pytest.approx(5.5)  # 8 and 3
+    assert m["planner=small_lawnmower"].revisited == [None, None, None]
+    assert m["planner=small_lawnmower"].revisited_total is None
+    # A run whose last record lacks the field has no total.
+    big = m["planner=big_lawnmower"]
+    assert [None if v is None else v.mean for v in big.revisited] == [0, 4, None]
+    assert big.revisited_total is None
+    csv_path, md_path = write_summary(s)
+    rows = {r["method"]: r for r in csv.DictReader(csv_path.open())}
+    assert float(rows["planner=ipp"]["revisited_m3_mean"]) == 3.5
+    assert float(rows["planner=ipp"]["revisited_total_mean"]) == 5.5
+    assert rows["planner=small_lawnmower"]["revisited_m2_mean"] == ""
+    text = md_path.read_text()
+    assert "### Cells re-flown" in text
+    assert "| planner=ipp | 2 | 0.0 ± 0.0 | 2.0 ± 12.7 | 3.5 ± 19.1 | 5.5 ± 31.8 |" in text
+    assert "| planner=small_lawnmower | 1 | n/a | n/a | n/a | n/a |" in text
+    assert "| planner=big_lawnmower | 1 | 0.0 | 4.0 | n/a | n/a |" in text
+    assert "**Cells re-flown**" in text and "least 70 % (0.70)" in text
 
 
 def test_without_an_oracle_the_summary_says_so(tmp_path):

@@ -68,3 +68,16 @@ def boustrophedon(rect: Rectangle, axis: Axis = "rows", corner: str = "nw") -> l
         for pos in along if i % 2 == 0 else reversed(along):
             cells.append(Cell(line, pos) if axis == "rows" else Cell(pos, line))
     return cells
+
+
+def sweep_ends(rect: Rectangle, axis: Axis = "rows", corner: str = "nw") -> tuple[Cell, Cell]:
+    """The first and last cell of ``boustrophedon(rect, axis, corner)``, without the sweep.
+
+    The sweep ends on the far side across its lines, and along its lines on the
+    side it started on when the number of lines is even.
+    """
+    first = rect.corner(corner)
+    far = rect.corner(("s" if corner[0] == "n" else "n") + ("e" if corner[1] == "w" else "w"))
+    if axis == "rows":
+        return first, Cell(far.row, far.col if rect.height % 2 == 1 else first.col)
+    return first, Cell(far.row if rect.width % 2 == 1 else first.row, far.col)
