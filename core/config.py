@@ -44,6 +44,10 @@ from novelmap.errors import UserError
 from novelmap.registry import Registry, get_registry
 from novelmap.yaml_loading import YamlProblem, cut, load_yaml, show
 
+#: Bumped whenever a default changes what a run computes (2: mission memory on
+#: by default, spread starts that do not cycle); part of every config hash.
+RESULTS_VERSION = 2
+
 #: The plugin of each section when the config names none.
 DEFAULT_PLUGINS = {"world": "synthetic", "segmenter": "fcn", "novelty": "knn", "planner": "ipp"}
 SECTION_KINDS = {
@@ -87,7 +91,7 @@ class MissionsConfig(_Strict):
     )
     start: str | list[tuple[int, int]] = Field(
         "spread",
-        description="start cells: 'spread' (quadrant centres, cycling), 'fixed', or a list of [row, col]",
+        description="start cells: 'spread' (the quadrant centres, then each the cell farthest from earlier starts), 'fixed', or a list of [row, col]",
     )
     fixed_start: tuple[int, int] | None = Field(
         None,
@@ -109,6 +113,14 @@ class MissionsConfig(_Strict):
     )
     collect_return_path: bool = Field(
         True, description="annotate the images taken on the final shortest way home"
+    )
+    annotation_budget: int | None = Field(
+        None,
+        ge=1,
+        le=100_000,
+        description="annotate at most this many of a mission's new cells, 1 to 100000: the "
+        "most novel under a spatial diversity penalty (mission 1: spread along the path); "
+        "default: all",
     )
 
     @field_validator("start", mode="before")
@@ -217,12 +229,14 @@ class PipelineConfig(_Strict):
         """Short hash of everything that changes results (not the output section).
 
         Values equal to their defaults are left out, so adding a parameter (or a
-        key) whose default keeps the old behaviour does not change the hash;
-        changing a default does not change it either, which is why a default
-        that changes results is a change to note in the results it affects.
+        key) whose default keeps the old behaviour does not change the hash. A
+        change of a default that changes results bumps ``RESULTS_VERSION``,
+        which is part of the hash, so old run directories are not taken for
+        runs of the new behaviour.
         """
         data = self.model_dump(mode="json", exclude_defaults=True)
         data.pop("output", None)
+        data["results_version"] = RESULTS_VERSION
         for section in SECTION_KINDS:
             ref: PluginRef = getattr(self, section)
             params = ref.params if ref._set_params is None else ref._set_params

@@ -278,6 +278,98 @@ class Observation:
 
 
 @dataclass(frozen=True, eq=False)
+class MissionMemory:
+    """What earlier missions left behind, all ``(rows, cols)`` grids.
+
+    ``annotated``: cells whose images are in the labelled pool (the current
+    model was trained on them). ``novelty``: each cell's novelty D as the drone
+    observed it, in threshold units of that mission, ``(D - alpha) / (beta -
+    alpha)`` (so 0 is alpha, 1 is beta), NaN where never observed; the latest
+    observation wins. ``gradient``: ``(rows, cols, 2)``, the heatmap's mean
+    gradient ``(d_row, d_col)`` observed there (NaN where never observed).
+    ``mission``: the mission that made the observation, 0 where none did.
+
+    The pipeline (``novelmap.pipeline.MissionLoop``) keeps it: every scored
+    observation of a mission is remembered as it is made (an observation
+    without a finite novelty is not, so the cell keeps what it had), cells
+    enter ``annotated`` when they enter the pool, and the mission's
+    ``state/memory.npz`` stores it for resuming. Mission 1 starts from
+    :meth:`empty`; a planner gets a read-only copy taken when its mission is
+    planned, so what the drone observes during the mission reaches planners
+    from the next mission on. Flown cells that were not annotated (under
+    ``missions.annotation_budget``, or on an unannotated return leg) are not
+    in ``annotated``, but their observations are remembered.
+    """
+
+    annotated: np.ndarray
+    novelty: np.ndarray
+    gradient: np.ndarray
+    mission: np.ndarray
+
+    #: The arrays, in the order of the fields (the keys of ``memory.npz``).
+    FIELDS = ("annotated", "novelty", "gradient", "mission")
+
+    @classmethod
+    def empty(cls, grid_shape: tuple[int, int]) -> MissionMemory:
+        rows, cols = grid_shape
+        return cls(
+            annotated=np.zeros((rows, cols), dtype=bool),
+            novelty=np.full((rows, cols), np.nan),
+            gradient=np.full((rows, cols, 2), np.nan),
+            mission=np.zeros((rows, cols), dtype=np.int64),
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """The grid shape ``(rows, cols)``."""
+        return int(self.annotated.shape[0]), int(self.annotated.shape[1])
+
+    def problem(self, grid_shape: tuple[int, int] | None = None) -> str | None:
+        """What is wrong with the arrays (shapes, dtypes), or ``None`` when nothing is."""
+        shape = tuple(grid_shape) if grid_shape is not None else tuple(self.annotated.shape)
+        expected = {
+            "annotated": (shape, "b"),
+            "novelty": (shape, "f"),
+            "gradient": ((*shape, 2), "f"),
+            "mission": (shape, "iu"),
+        }
+        for name, (want, kinds) in expected.items():
+            a = getattr(self, name)
+            if not isinstance(a, np.ndarray) or a.ndim != len(want) or tuple(a.shape) != want:
+                got = tuple(a.shape) if isinstance(a, np.ndarray) else type(a).__name__
+                return f"{name}: expected an array of shape {want}, got {got}"
+            if a.dtype.kind not in kinds:
+                return f"{name}: unexpected dtype {a.dtype}"
+        if (self.mission < 0).any():
+            return "mission: negative mission numbers"
+        if np.isinf(self.novelty).any():
+            return "novelty: infinite values"
+        return None
+
+    def copy(self, *, annotated: np.ndarray | None = None, readonly: bool = False) -> MissionMemory:
+        """A deep copy (with ``annotated`` replaced where given), optionally read-only."""
+        arrays = {name: np.array(getattr(self, name)) for name in self.FIELDS}
+        if annotated is not None:
+            arrays["annotated"] = np.array(annotated, dtype=bool)
+        if readonly:
+            for a in arrays.values():
+                a.setflags(write=False)
+        return MissionMemory(**arrays)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The four arrays by field name, for ``numpy.savez``."""
+        return {name: getattr(self, name) for name in self.FIELDS}
+
+    @staticmethod
+    def threshold_units(novelty: float, thresholds: tuple[float, float]) -> float:
+        """``(D - alpha) / (beta - alpha)``; with ``beta == alpha`` the scale is taken as 1
+        (so ``D - alpha``), as ``ipp`` does."""
+        alpha, beta = (float(t) for t in thresholds)
+        scale = beta - alpha if beta > alpha else 1.0
+        return (float(novelty) - alpha) / scale
+
+
+@dataclass(frozen=True, eq=False)
 class MissionSpec:
     """What a planner is told when a mission starts.
 
@@ -285,7 +377,10 @@ class MissionSpec:
     ``thresholds`` are ``(alpha, beta)`` from calibration, or ``None`` without
     a model. ``cell_novelty`` (rows, cols) is the mean novelty of every cell
     under the current model; only planners with ``uses_map_novelty = True``
-    (the oracle) receive it.
+    (the oracle) receive it. ``memory`` is what earlier missions annotated and
+    observed (``MissionMemory``, read-only); the pipeline always fills it
+    (empty in mission 1); ``None`` (planners driven outside the pipeline)
+    means nothing is known.
     """
 
     grid_shape: tuple[int, int]
@@ -295,6 +390,7 @@ class MissionSpec:
     thresholds: tuple[float, float] | None = None
     cell_novelty: np.ndarray | None = None
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    memory: MissionMemory | None = None
 
 
 class Planner(ABC):

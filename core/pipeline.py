@@ -7,6 +7,13 @@ estimator, recalibrate alpha and beta, and evaluate mIoU on the whole map.
 Mission 1 has no model, so planners that need novelty are replaced by the
 bootstrap planner (the small lawnmower by default).
 
+The loop keeps the mission memory (``interfaces.MissionMemory``): every
+scored observation is remembered in threshold units of its mission
+(:meth:`MissionLoop.remember`), and each mission's spec carries a read-only
+copy with the pool's cells as ``annotated``. With
+``missions.annotation_budget`` only K of a mission's new cells are annotated
+(``novelmap.annotation``).
+
 Every call into a plugin runs under ``plugin_checks.guard``: what a plugin
 raises or returns against its contract becomes a ``PluginError`` naming the
 registered plugin, never an internal error of novelmap's.
@@ -26,6 +33,7 @@ from typing import Any
 import numpy as np
 
 import novelmap
+from novelmap.annotation import select_for_annotation
 from novelmap.calibration import novelty_thresholds
 from novelmap.config import PipelineConfig, load_config
 from novelmap.errors import PluginError, UserError
@@ -38,6 +46,7 @@ from novelmap.interfaces import (
     Cell,
     LabelledPool,
     MapData,
+    MissionMemory,
     MissionSpec,
     Observation,
     Planner,
@@ -48,7 +57,7 @@ from novelmap.plugin_checks import check_heatmaps, check_world, guard, one_line,
 from novelmap.preflight import RunPlan, preflight
 from novelmap.progress import Progress
 from novelmap.registry import Registry, get_registry
-from novelmap.results import RunStore, json_safe, write_json
+from novelmap.results import RunStore, json_safe, write_json, write_npz
 from novelmap.scoring import score_map
 from novelmap.seeding import derive_rng, derive_seed
 from novelmap.starts import mission_start
@@ -136,8 +145,9 @@ class MissionLoop:
     The planner service (``novelmap.serve``) holds one per session, with
     ``store=None`` and an already loaded ``world``: it plans missions with
     :meth:`plan_mission`, scores the drone's images with :meth:`observation`,
-    picks the cells to annotate with :meth:`new_cells` and learns with
-    :meth:`learn`, the very code ``run_mission`` runs.
+    remembers each observation with :meth:`remember`, picks the cells to
+    annotate with :meth:`new_cells` and learns with :meth:`learn`, the very
+    code ``run_mission`` runs, so both see the same mission memory.
     """
 
     def __init__(
@@ -161,6 +171,9 @@ class MissionLoop:
         self.pool_cells: list[Cell] = []
         self.thresholds: tuple[float, float] | None = None
         self.cell_novelty: np.ndarray | None = None
+        #: What the drone observed so far (``annotated`` is not kept here: it is
+        #: the pool, see :meth:`mission_memory`).
+        self.memory = MissionMemory.empty(self.grid.shape)
 
     def _build(self, registry: Registry, kind: str, ref, name: str | None = None):
         spec = registry.get(kind, name or ref.name)
@@ -190,7 +203,28 @@ class MissionLoop:
         state = store.read_state_json(last, "planners.json")
         where_state = store.state_dir(last).relative_to(store.root) / "planners.json"
         self.load_planners(state, lambda problem: store.damaged(where_state, problem))
+        where_memory = store.state_dir(last).relative_to(store.root) / "memory.npz"
+        self.load_memory(
+            store.read_state_npz(last, "memory.npz"),
+            lambda problem: store.damaged(where_memory, problem),
+        )
         self.restore_novelty(last, self._pool(), (records[-1]["alpha"], records[-1]["beta"]))
+
+    def load_memory(
+        self, arrays: dict[str, np.ndarray], damaged: Callable[[str], Exception]
+    ) -> None:
+        """Restore the memory ``_write_state`` stored (``memory.npz``); its ``annotated``
+        must be the pool's cells, restored before."""
+        missing = [k for k in MissionMemory.FIELDS if k not in arrays]
+        if missing:
+            raise damaged(f"has no array {missing[0]!r}")
+        memory = MissionMemory(**{k: arrays[k] for k in MissionMemory.FIELDS})
+        problem = memory.problem(self.grid.shape)
+        if problem is not None:
+            raise damaged(problem)
+        if not np.array_equal(memory.annotated, self._annotated()):
+            raise damaged("its annotated cells are not the labelled pool's")
+        self.memory = memory.copy(annotated=np.zeros(self.grid.shape, dtype=bool))
 
     def load_segmenter(self, checkpoint: Path, damaged: Callable[[str], Exception]) -> None:
         """Load a checkpoint ``save_segmenter`` wrote; ``damaged(problem)`` is the error if refused."""
@@ -247,8 +281,41 @@ class MissionLoop:
             thresholds=self.thresholds,
             cell_novelty=self.cell_novelty if planner.uses_map_novelty else None,
             rng=derive_rng(cfg.seed, mission, "planner"),
+            memory=self.mission_memory(),
         )
         return MissionPlan(planner, planner_name, self.label(planner), spec)
+
+    def mission_memory(self) -> MissionMemory:
+        """A read-only copy of the memory, the pool's cells as ``annotated``: what planners get."""
+        return self.memory.copy(annotated=self._annotated(), readonly=True)
+
+    def _annotated(self) -> np.ndarray:
+        mask = np.zeros(self.grid.shape, dtype=bool)
+        for cell in self.pool_cells:
+            mask[cell] = True
+        return mask
+
+    def remember(self, plan: MissionPlan, observation: Observation) -> None:
+        """Keep ``observation`` (made in ``plan``'s mission) in the memory: see :meth:`remember_at`."""
+        self.remember_at(plan.spec.mission, plan.spec.thresholds, observation)
+
+    def remember_at(
+        self, mission: int, thresholds: tuple[float, float] | None, observation: Observation
+    ) -> None:
+        """The cell's novelty in threshold units of ``thresholds`` (the mission's alpha,
+        beta), its gradient and ``mission``; the latest observation wins. An observation
+        without a model or without a finite novelty is not remembered."""
+        if thresholds is None or observation.novelty is None:
+            return
+        d = float(observation.novelty)
+        if not np.isfinite(d):
+            return
+        cell = (int(observation.cell[0]), int(observation.cell[1]))
+        memory = self.memory
+        memory.novelty[cell] = MissionMemory.threshold_units(d, thresholds)
+        g = observation.gradient
+        memory.gradient[cell] = (np.nan, np.nan) if g is None else (float(g[0]), float(g[1]))
+        memory.mission[cell] = mission
 
     def observation(
         self,
@@ -266,14 +333,41 @@ class MissionLoop:
         heat = self._score(image[None], [cell])[0]
         return observation_from_heatmap(cell, energy_left, heat)
 
-    def new_cells(self, path: list[Cell]) -> list[Cell]:
+    def new_cells(
+        self,
+        path: list[Cell],
+        plan: MissionPlan | None = None,
+        observed: set[Cell] | None = None,
+    ) -> list[Cell]:
         """The cells of a flown path to annotate: not on the return leg unless
-        ``missions.collect_return_path``, not already in the pool, each once."""
-        flown = (
-            path if self.config.missions.collect_return_path else path[: return_leg_start(path) + 1]
-        )
+        ``missions.collect_return_path``, not already in the pool, each once, in
+        flown order; only those in ``observed`` where given (the service: cells
+        whose image arrived).
+
+        Under ``missions.annotation_budget`` K of them
+        (``annotation.select_for_annotation``): ranked by the novelty the drone
+        observed there in ``plan``'s mission (the memory), or spread along the
+        path when that mission had no model (or no ``plan`` is given).
+        """
+        cfg = self.config.missions
+        flown = path if cfg.collect_return_path else path[: return_leg_start(path) + 1]
         known = set(self.pool_cells)
-        return [c for c in dict.fromkeys(flown) if c not in known]
+        new = [
+            c
+            for c in dict.fromkeys(flown)
+            if c not in known and (observed is None or c in observed)
+        ]
+        budget = cfg.annotation_budget
+        if budget is None or len(new) <= budget:
+            return new
+        novelty = None
+        if plan is not None and plan.scored:
+            mission, memory = plan.spec.mission, self.memory
+            novelty = [
+                float(memory.novelty[c]) if memory.mission[c] == mission else float("nan")
+                for c in new
+            ]
+        return select_for_annotation(new, budget, novelty)
 
     def learn(
         self,
@@ -318,13 +412,16 @@ class MissionLoop:
             nonlocal steps
             steps += 1
             self.progress.step(steps, energy_left)
-            return self.observation(plan, cell, energy_left, lambda: grid.cell_image(survey, cell))
+            obs = self.observation(plan, cell, energy_left, lambda: grid.cell_image(survey, cell))
+            self.remember(plan, obs)
+            return obs
 
         t0 = time.perf_counter()
         path = fly_mission(plan.planner, plan.spec, observe, name=plan.label)
         t_fly = time.perf_counter() - t0
 
-        collected = self.new_cells(path)
+        revisited = len(set(path) & set(self.pool_cells))
+        collected = self.new_cells(path, plan)
         self.pool_cells.extend(collected)
         pool = self._pool()
         learned = self.learn(mission, pool)
@@ -354,6 +451,7 @@ class MissionLoop:
             "labelled_images": len(self.pool_cells),
             "new_images": len(collected),
             "cells_visited": len(set(path)),
+            "revisited_cells": revisited,
             "path_length": len(path) - 1,
             "miou": scores["miou"],
             "pixel_accuracy": scores["pixel_accuracy"],
@@ -488,6 +586,7 @@ class MissionLoop:
         if self.config.output.checkpoints:
             self.save_segmenter(directory.parent / "segmenter.pt")
         write_json(directory / "planners.json", self.planner_state())
+        write_npz(directory / "memory.npz", **self.mission_memory().arrays())
 
 
 class _CheckedEstimator:

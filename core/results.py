@@ -11,8 +11,9 @@
       log.txt                  what the run printed; tracebacks of plugin faults
       missions/001/path.json   the flown path and the cells annotated
       missions/001/maps.npz    prediction (H x W), cell novelty (rows x cols), patch novelty
-      missions/001/state/      what resuming after mission 1 needs (segmenter, planners);
-                               kept for the last two committed missions
+      missions/001/state/      what resuming after mission 1 needs (segmenter, planners,
+                               the mission memory ``memory.npz``); kept for the last two
+                               committed missions
       COMPLETE                 the run is finished (written before run.json says so)
 
 Ownership: novelmap writes only into a directory that is new, empty or
@@ -404,6 +405,19 @@ class RunStore:
         if not path.is_file():
             raise self.damaged(path.relative_to(self.root), "missing")
         return path
+
+    def read_state_npz(self, mission: int, name: str) -> dict[str, np.ndarray]:
+        """The arrays of a state ``.npz`` of a committed mission; what does not read back
+        (missing, not an archive, cut short) is a ``DamagedRunError``."""
+        path = self.state_file(mission, name)
+        where = path.relative_to(self.root)
+        if not zipfile.is_zipfile(path):
+            raise self.damaged(where, "not a .npz archive")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return {k: data[k] for k in data.files}
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+            raise self.damaged(where, f"not a readable .npz ({str(exc)[:80]})") from None
 
     def read_state_json(self, mission: int, name: str) -> dict[str, Any]:
         path = self.state_file(mission, name)

@@ -13,7 +13,7 @@ from novelmap.calibration import novelty_thresholds
 from novelmap.flight import fly_mission
 from novelmap.grid import manhattan
 from novelmap.heatmap import cell_novelty, heatmap_gradient
-from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
+from novelmap.interfaces import Cell, MissionMemory, MissionSpec, Observation, Planner
 from novelmap_planners.big_lawnmower import BigLawnmowerPlanner
 from novelmap_planners.ipp import IPPPlanner
 from novelmap_planners.oracle import OraclePlanner
@@ -83,6 +83,25 @@ def make_observe(field: np.ndarray | None):
     return observe
 
 
+def make_memory(
+    grid_shape: tuple[int, int], annotated: np.ndarray, field: np.ndarray | None
+) -> MissionMemory:
+    """What an earlier mission (mission 1) would leave after annotating ``annotated``:
+    the cells' novelty in threshold units of ``field`` and their heatmap gradients."""
+    memory = MissionMemory.empty(grid_shape)
+    annotated = np.asarray(annotated, dtype=bool)
+    novelty, gradient, mission = memory.novelty, memory.gradient, memory.mission
+    if field is not None:
+        alpha, beta = novelty_thresholds(cell_means(field, grid_shape))
+        width = beta - alpha if beta > alpha else 1.0
+        for r, c in zip(*np.nonzero(annotated), strict=True):
+            heatmap = heatmap_of(field, (r, c))
+            novelty[r, c] = (cell_novelty(heatmap) - alpha) / width
+            gradient[r, c] = heatmap_gradient(heatmap)
+            mission[r, c] = 1
+    return MissionMemory(annotated=annotated, novelty=novelty, gradient=gradient, mission=mission)
+
+
 def make_spec(
     grid_shape: tuple[int, int],
     start: tuple[int, int],
@@ -90,8 +109,10 @@ def make_spec(
     field: np.ndarray | None,
     seed: int = 0,
     mission: int = 2,
+    annotated: np.ndarray | None = None,
 ) -> MissionSpec:
-    """A mission over ``field`` with quartile thresholds and the map novelty for the oracle."""
+    """A mission over ``field`` with quartile thresholds and the map novelty for the oracle;
+    with ``annotated`` (a ``grid_shape`` mask) also the memory of the cells annotated before."""
     means = None if field is None else cell_means(field, grid_shape)
     return MissionSpec(
         grid_shape=grid_shape,
@@ -101,6 +122,7 @@ def make_spec(
         thresholds=None if means is None else novelty_thresholds(means),
         cell_novelty=means,
         rng=np.random.default_rng(seed),
+        memory=None if annotated is None else make_memory(grid_shape, annotated, field),
     )
 
 
@@ -111,8 +133,9 @@ def fly(
     energy: int,
     field: np.ndarray | None,
     seed: int = 0,
+    annotated: np.ndarray | None = None,
 ) -> list[Cell]:
-    spec = make_spec(grid_shape, start, energy, field, seed)
+    spec = make_spec(grid_shape, start, energy, field, seed, annotated=annotated)
     return fly_mission(planner, spec, make_observe(field))
 
 
@@ -128,11 +151,16 @@ def check_path(path: list[Cell], grid_shape: tuple[int, int], start: tuple[int, 
         assert manhattan(b, start) <= energy - (i + 1), "can always get home"
 
 
-def revisits_with_fresh_neighbour(path: list[Cell], grid_shape, energy: int) -> list[int]:
-    """Steps that re-fly a cell although an unvisited, affordable neighbour was available."""
+def revisits_with_fresh_neighbour(
+    path: list[Cell], grid_shape, energy: int, known: np.ndarray | None = None
+) -> list[int]:
+    """Steps that re-fly a cell although an unvisited, affordable neighbour was available;
+    ``known`` (a ``grid_shape`` mask) marks cells that count as visited from the start."""
     rows, cols = grid_shape
     home = path[0]
     seen = {path[0]}
+    if known is not None:
+        seen |= {Cell(int(r), int(c)) for r, c in zip(*np.nonzero(known), strict=True)}
     bad = []
     for i, (here, nxt) in enumerate(zip(path, path[1:], strict=False)):
         left = energy - i

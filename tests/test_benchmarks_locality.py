@@ -24,7 +24,7 @@ class WholeGridIPP(IPPPlanner):
     """``ipp`` as it was: phi and phi_hat of the whole grid every step."""
 
     def _choose(self, here, observation):
-        z = self._units(observation.novelty)
+        z = self._units(observation.novelty, here)
         self.novelty_[here] = z
         prev_novelty, heading = None, None
         if self.previous_ is not None:

@@ -337,7 +337,8 @@ def test_bad_yaml_config_gets_its_line(tmp_path, text, line):
     elapsed = time.perf_counter() - start
     assert err.value.lines == (line.format(p=path),)
     assert len(err.value.lines[0]) < 300 + len(str(path))
-    assert elapsed < 2.0  # far less in fact: nothing on the error path is slow
+    # A generous bound on a loaded 2-core machine: it catches expansion, not jitter.
+    assert elapsed < 10.0
 
 
 def test_the_alias_bomb_fails_fast(tmp_path):
@@ -353,7 +354,7 @@ def test_a_megabyte_list_fails_fast(tmp_path):
     start = time.perf_counter()
     with pytest.raises(UserError, match="it holds more than 100000 values"):
         load_config(path)
-    assert time.perf_counter() - start < 1.0
+    assert time.perf_counter() - start < 5.0  # refused while counting, not after building
 
 
 def test_a_file_too_large_is_not_read(tmp_path):

@@ -313,14 +313,18 @@ def test_dry_run_lists_every_run_directory(tmp_path):
 EXAMPLES = Path(__file__).parent.parent / "examples" / "matrices"
 
 
-@pytest.mark.parametrize(("name", "count"), [("paper", 15), ("ablation", 40)])
+@pytest.mark.parametrize(
+    ("name", "count"),
+    [("paper", 15), ("ablation", 40), ("memory", 85), ("budget", 25), ("dubai-memory", 51)],
+)
 def test_example_matrices_expand(name, count):
     matrix = load_matrix(EXAMPLES / f"{name}.yaml")
     assert len(expand(matrix)) == count and matrix.output == Path(f"runs/{name}")
     assert matrix.description
 
 
-@pytest.mark.parametrize("name", ["paper", "ablation"])
+# The Dubai matrices need the assembled tiles (examples/dubai/), which tests do not have.
+@pytest.mark.parametrize("name", ["paper", "ablation", "memory", "budget"])
 def test_example_matrices_validate_with_the_built_in_plugins(name):
     from novelmap.registry import get_registry
 

@@ -46,6 +46,11 @@ def test_two_missions_leave_a_complete_run_directory(tiny_run):
         path = json.loads((root / "missions" / f"{r['mission']:03d}" / "path.json").read_text())
         assert path["path"][0] == path["path"][-1] == r["start"]
         assert len(path["collected"]) == r["new_images"]
+    # Distinct cells flown that an earlier mission had annotated.
+    paths = [json.loads((root / "missions" / f"{m:03d}" / "path.json").read_text()) for m in (1, 2)]
+    assert r1["revisited_cells"] == 0
+    flown_again = {tuple(c) for c in paths[1]["path"]} & {tuple(c) for c in paths[0]["collected"]}
+    assert r2["revisited_cells"] == len(flown_again)
     maps = np.load(root / "missions" / "002" / "maps.npz")
     assert maps["prediction"].shape == (256, 256)
     assert maps["cell_novelty"].shape == (4, 4)

@@ -18,6 +18,10 @@ from support_planners import (
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell, MissionSpec, Observation
 
+#: Planners that count the cells earlier missions annotated as visited (ipp's
+#: ``memory_annotated``, on by default): "something new" leaves those out.
+READS_ANNOTATED = {"ipp"}
+
 
 @st.composite
 def missions(draw):
@@ -35,26 +39,37 @@ def missions(draw):
         )
     else:  # every cell equally novel: alpha == beta, every choice a tie
         field = np.full((rows * 8, cols * 8), 0.3)
-    return (rows, cols), start, energy, field, seed
+    # What earlier missions annotated: nothing known (no memory), or a random mask.
+    memory = draw(st.sampled_from(["none", "empty", "mask", "strip"]))
+    annotated = None if memory == "none" else np.zeros((rows, cols), dtype=bool)
+    if memory == "mask":
+        annotated = np.random.default_rng(seed + 1).random((rows, cols)) < draw(
+            st.floats(0.05, 0.95)
+        )
+    elif memory == "strip":  # an earlier strip through home
+        r0 = draw(st.integers(max(0, start[0] - 3), start[0]))
+        annotated[r0 : r0 + draw(st.integers(1, 4)), :] = True
+    return (rows, cols), start, energy, field, seed, annotated
 
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))
 @settings(max_examples=40, deadline=None)
 @given(mission=missions())
 def test_every_planner_keeps_the_rules_and_is_deterministic(name, mission):
-    grid_shape, start, energy, field, seed = mission
-    path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed)
+    grid_shape, start, energy, field, seed, annotated = mission
+    path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed, annotated)
     check_path(path, grid_shape, start, energy)
-    assert path == fly(PLANNERS[name](), grid_shape, start, energy, field, seed)
+    assert path == fly(PLANNERS[name](), grid_shape, start, energy, field, seed, annotated)
 
 
 @pytest.mark.parametrize("name", ["ipp", "random_walk"])
 @settings(max_examples=40, deadline=None)
 @given(mission=missions())
 def test_no_revisit_while_an_unvisited_neighbour_is_affordable(name, mission):
-    grid_shape, start, energy, field, seed = mission
-    path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed)
-    assert revisits_with_fresh_neighbour(path, grid_shape, energy) == []
+    grid_shape, start, energy, field, seed, annotated = mission
+    path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed, annotated)
+    known = annotated if name in READS_ANNOTATED else None
+    assert revisits_with_fresh_neighbour(path, grid_shape, energy, known) == []
 
 
 @pytest.mark.parametrize("name", ["ipp", "random_walk", "oracle"])
@@ -62,11 +77,13 @@ def test_no_revisit_while_an_unvisited_neighbour_is_affordable(name, mission):
 @given(mission=missions())
 def test_exploring_planners_use_their_energy_while_there_is_something_new(name, mission):
     # They land with moves to spare only when no unflown cell is within out-and-back reach.
-    grid_shape, start, energy, field, seed = mission
-    path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed)
+    grid_shape, start, energy, field, seed, annotated = mission
+    path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed, annotated)
     left = energy - (len(path) - 1)
     rows, cols = grid_shape
     unflown = {(r, c) for r in range(rows) for c in range(cols)} - set(path)
+    if name in READS_ANNOTATED and annotated is not None:
+        unflown = {c for c in unflown if not annotated[c]}
     assert all(2 * (abs(r - start[0]) + abs(c - start[1])) > left for r, c in unflown)
 
 

@@ -8,9 +8,11 @@ the planners of the config) and drives it with the pipeline's own pieces:
 * open mission N: ``MissionLoop.plan_mission`` (planner, start, energy,
   thresholds, the rng derived from the seed) and ``flight.Flight.start``;
 * an image at the current cell: ``MissionLoop.observation`` (the novelty
-  heatmap, its mean and gradient) and ``Flight.advance`` (the planner's next
-  cell under the flight rules);
-* end the mission: ``MissionLoop.new_cells`` (the cells to annotate) and the
+  heatmap, its mean and gradient), ``Flight.advance`` (the planner's next
+  cell under the flight rules) and ``MissionLoop.remember`` (the mission
+  memory the next missions' planners get);
+* end the mission: ``MissionLoop.new_cells`` (the cells to annotate, under
+  ``missions.annotation_budget`` ranked by what the drone observed) and the
   planners' ``state_dict``;
 * retrain: ``MissionLoop.learn`` (fit, refit, rescore, calibrate) in the
   service's background thread.
@@ -20,7 +22,10 @@ So a client that replays a world cell by cell flies exactly the path
 (``novelmap.serve.store``) before it is answered; a restarted service reads
 the sessions back, restores each model as a resumed run does, and replays
 the heatmaps of a mission in flight through a fresh ``Flight``, so that it
-continues where the drone is.
+continues where the drone is. The mission memory is rebuilt the same way:
+the stored heatmaps of every mission, each in threshold units of the alpha
+and beta its mission flew with (stored with the mission), go through
+``MissionLoop.remember_at`` in the order they were taken.
 """
 
 from __future__ import annotations
@@ -268,11 +273,26 @@ class Session:
             loop.restore_novelty(
                 model["mission"], self._pool(model["pool"]), (model["alpha"], model["beta"])
             )
+        for m in self.data["missions"]:
+            if m["state"] not in OPEN:
+                self._remember(loop, m)
         current = self._current()
         if current is not None:
             self.plan, self.flight = self._replay(loop, current)
         self.loop = loop
         return loop
+
+    def _remember(self, loop: MissionLoop, m: dict[str, Any]) -> None:
+        """Put what the drone observed in closed mission ``m`` back into the loop's memory."""
+        thresholds = m.get("thresholds")
+        if not m["scored"] or thresholds is None:
+            # Unscored, or stored before missions kept their thresholds: nothing to remember.
+            return
+        thresholds = (float(thresholds[0]), float(thresholds[1]))
+        for k in range(m["steps"]):
+            heat = self.store.read_array(self.sid, self._heat_name(m["mission"], k))
+            observation = observation_from_heatmap(_cell(m["path"][k]), 0, heat)
+            loop.remember_at(m["mission"], thresholds, observation)
 
     def _replay(self, loop: MissionLoop, m: dict[str, Any]) -> tuple[MissionPlan, Flight]:
         """The flight of an open mission, rebuilt from its stored heatmaps."""
@@ -291,7 +311,9 @@ class Session:
                 if m["scored"]
                 else None
             )
-            flight.advance(observation_from_heatmap(flight.here, flight.energy, heat))
+            observation = observation_from_heatmap(flight.here, flight.energy, heat)
+            flight.advance(observation)
+            loop.remember(plan, observation)
         if [list(c) for c in flight.path] != m["path"] or flight.over != (m["state"] == "over"):
             raise damaged
         return plan, flight
@@ -410,6 +432,9 @@ class Session:
                 "scored": plan.scored,
                 "home": list(home_cell),
                 "energy": plan.spec.energy,
+                "thresholds": None
+                if plan.spec.thresholds is None
+                else [float(t) for t in plan.spec.thresholds],
                 "state": "flying",
                 "steps": 0,
                 "path": [list(home_cell)],
@@ -466,6 +491,8 @@ class Session:
                 m["state"], m["error"] = "failed", one_line(str(exc))
                 self._commit()
                 raise ApiError(500, str(exc)) from exc
+            # Remembered once the step stands, as a replay after a restart remembers it.
+            loop.remember(plan, observation)
             t2 = time.perf_counter()
             try:
                 if here not in self.images:
@@ -543,7 +570,7 @@ class Session:
             assert self.flight is not None
             path = list(self.flight.path)
             try:
-                new = [c for c in loop.new_cells(path) if c in self.images]
+                new = loop.new_cells(path, self.plan, observed=self.images)
                 loop.pool_cells.extend(new)
                 self.collected.extend(new)
                 self.data["collected"].extend(list(c) for c in new)

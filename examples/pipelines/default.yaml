@@ -15,7 +15,7 @@ planner:
 missions:
   count: 5
   energy: 60            # cell moves per mission, the way home included
-  start: spread         # quadrant centres, cycling
+  start: spread         # quadrant centres, then cells far from earlier starts
   cell_size: 128
 evaluation:
   map: survey

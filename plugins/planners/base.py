@@ -40,7 +40,9 @@ class GridPlanner(Planner):
     """Base of the planners here: validates the mission, tracks visited cells, flies home.
 
     Per-mission state, set by ``reset``: ``spec_``, ``grid_``, ``home_``,
-    ``visited_`` (boolean ``(rows, cols)``, cells seen in this mission) and
+    ``visited_`` (boolean ``(rows, cols)``, cells seen in this mission; a
+    subclass's ``_begin`` may mark more, as ``ipp`` marks the cells earlier
+    missions annotated, ``spec.memory.annotated``) and
     ``returning_`` (the subclass has given up and the drone is on its way home).
     """
 

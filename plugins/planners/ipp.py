@@ -41,12 +41,48 @@ One step at cell ``x_t`` with mean novelty ``D_t`` and heatmap gradient ``g``:
    only homeward neighbours are affordable, so the field still picks among
    the shortest paths home.
 
-What persists: nothing across missions. The visited penalty and the observed
-novelties are per mission, as in the paper: after a mission the segmenter is
-retrained on what was collected, so the next model already finds those cells
-familiar, and novelty measured under the old model is stale. Within a mission
-the visited penalty still matters: it raises visited cells in the smoothed
-field and on the way home.
+What persists: the planner itself keeps nothing across missions (its
+``state_dict`` is empty); what earlier missions left is handed in by the
+pipeline as ``spec.memory`` (``MissionMemory``), and ipp uses it in two ways,
+each a parameter (both on by default; with both off, or without a memory,
+ipp flies exactly as the paper's algorithm, bit for bit):
+
+* ``memory_annotated``: the cells already annotated (in the labelled pool)
+  count as visited from the mission's first step: they carry the visited
+  penalty and are no "fresh" neighbours, so a drone whose home lies in
+  ground collected before leaves it at once (step 4: boxed in, it routes out).
+  Their images are in the pool; flying them again collects nothing new.
+* ``memory_prior``: cells not yet seen in this mission start from a prior
+  built from earlier observations, instead of ``initial_novelty`` (``c``)
+  everywhere. With ``z`` a remembered novelty (threshold units of the mission
+  that observed it), ``k`` the missions since that observation (1 for the
+  previous mission) and ``w = memory_decay ** k``:
+
+  - a cell observed as novel (``z > 1``, above beta) that is not annotated
+    (flown, but left out of the pool by ``missions.annotation_budget`` or an
+    unannotated return leg) starts at ``c + w * (z - c)``;
+  - a never-observed, unannotated 4-neighbour ``n`` of a cell observed as
+    novel (annotated or not), in direction ``u`` from it, starts at
+    ``c + w * max(0, <g/|g|, u>) * (z - c)``, ``g`` the gradient observed
+    there: the novel region probably goes on where its gradient pointed;
+  - the prior is the largest of these and ``c`` (it only ever raises a cell
+    above ``c``); annotated cells get none (the model trained on them),
+    and cells observed as not novel keep ``c``.
+
+  The prior sets ``D`` of those cells in ``phi`` (step 1), so a remembered
+  frontier within reach of the field pulls the drone like a novel cell. And
+  when boxed in (step 4), instead of the nearest unvisited cell the drone
+  heads for the reachable unvisited cell ``t`` of largest
+  ``D(t) - memory_travel_cost * d(x_t, t)`` (``d`` in moves) if that beats
+  the nearest one, one shortest-path step at a time (rows first): a frontier
+  a mission left behind beyond ground already collected is worth
+  ``(D(t) - c) / memory_travel_cost`` extra moves of approach.
+
+The prior shapes preferences only: every move is still an affordable
+neighbour (the route is to a reachable cell, so every step of it is
+affordable), and the way home is unchanged. Within a mission the visited
+penalty still matters: it raises visited cells in the smoothed field and on
+the way home.
 
 The border penalty is a simulation aid (as in the paper): it ramps linearly
 from ``border_penalty`` on the outermost ring of cells to 0 at
@@ -69,9 +105,14 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap.errors import UserError
-from novelmap.interfaces import DIRECTIONS, Cell, MissionSpec, Observation
+from novelmap.grid import manhattan
+from novelmap.interfaces import DIRECTIONS, Cell, MissionMemory, MissionSpec, Observation
 from novelmap_planners.base import GridPlanner
-from novelmap_planners.energy import affordable_neighbours, route_to_nearest_unvisited
+from novelmap_planners.energy import (
+    affordable_neighbours,
+    route_to_nearest_unvisited,
+    step_towards,
+)
 
 Regime = Literal["low", "medium", "high"]
 _TIE = 1e-9  # potentials are O(1) in threshold units; closer than this is a tie
@@ -178,6 +219,59 @@ def temporary_potential(
     return phi_hat
 
 
+def _shifted(values: np.ndarray, d: Cell, fill: float) -> np.ndarray:
+    """``out[r + d.row, c + d.col] = values[r, c]`` (what lands off the grid is dropped)."""
+    rows, cols = values.shape
+    out = np.full(values.shape, fill, dtype=np.float64)
+    dst_r = slice(max(d.row, 0), rows + min(d.row, 0))
+    dst_c = slice(max(d.col, 0), cols + min(d.col, 0))
+    src_r = slice(max(-d.row, 0), rows + min(-d.row, 0))
+    src_c = slice(max(-d.col, 0), cols + min(-d.col, 0))
+    out[dst_r, dst_c] = values[src_r, src_c]
+    return out
+
+
+def memory_prior(memory: MissionMemory, mission: int, initial: float, decay: float) -> np.ndarray:
+    """Every cell's novelty (threshold units) before mission ``mission`` sees it.
+
+    ``initial`` everywhere, raised by earlier observations (module docstring,
+    ``memory_prior``): a cell observed as novel and not annotated to
+    ``c + w (z - c)``; a never-observed, unannotated neighbour of a novel cell
+    to ``c + w max(0, cos) (z - c)``, ``cos`` between the gradient observed at
+    the novel cell and the direction to the neighbour; the largest wins, never
+    below ``c``. ``w = decay ** (mission - observed mission)``. Observations
+    of mission ``mission`` or later are ignored.
+    """
+    c = float(initial)
+    z = np.asarray(memory.novelty, dtype=np.float64)
+    seen_in = np.asarray(memory.mission)
+    annotated = np.asarray(memory.annotated, dtype=bool)
+    observed = (seen_in > 0) & (seen_in < mission) & np.isfinite(z)
+    prior = np.full(z.shape, c)
+    novel = observed & (z > 1.0)
+    if not novel.any():
+        return prior
+    since = np.where(novel, mission - seen_in, 1)
+    w = np.where(novel, float(decay) ** since.astype(np.float64), 0.0)
+    excess = np.where(novel, w * (z - c), 0.0)
+    own = novel & ~annotated
+    prior[own] = np.maximum(prior[own], c + excess[own])
+    g = np.asarray(memory.gradient, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        norm = np.hypot(g[..., 0], g[..., 1])
+    pointing = novel & np.isfinite(norm) & (norm > 0)
+    if not pointing.any():
+        return prior
+    open_ = ~observed & ~annotated
+    safe = np.where(pointing, norm, 1.0)
+    for d in DIRECTIONS:
+        cos = np.where(pointing, (g[..., 0] * d.row + g[..., 1] * d.col) / safe, 0.0)
+        pull = np.where(cos > 0, c + np.maximum(cos, 0.0) * excess, -np.inf)
+        landed = _shifted(pull, d, -np.inf)
+        prior = np.where(open_, np.maximum(prior, landed), prior)
+    return prior
+
+
 def lowest(phi_hat: np.ndarray, candidates: Sequence[Cell], rng: np.random.Generator) -> Cell:
     """The candidate of lowest ``phi_hat``; exact-ish ties are broken by ``rng``."""
     values = np.array([phi_hat[c] for c in candidates])
@@ -213,13 +307,38 @@ class IPPParams(BaseModel):
     forward_penalty: float = Field(
         1.0, ge=0.0, description="potential added straight ahead when leaving a novel region"
     )
+    memory_annotated: bool = Field(
+        True,
+        description="cells annotated in earlier missions (in the labelled pool) count as "
+        "visited from the mission's start",
+    )
+    memory_prior: bool = Field(
+        True,
+        description="unseen cells start above initial_novelty where earlier missions saw them "
+        "novel (not annotated) or a novel cell's gradient pointed at them",
+    )
+    memory_decay: float = Field(
+        0.5,
+        ge=0.0,
+        le=1.0,
+        description="weight of an earlier observation in the prior, per mission since it, 0 to 1",
+    )
+    memory_travel_cost: float = Field(
+        0.1,
+        ge=0.0,
+        description="when boxed in: prior novelty (threshold units) each extra move towards a "
+        "remembered cell must be worth, against the nearest unvisited cell",
+    )
 
 
 class IPPPlanner(GridPlanner):
     """Potential-field planner drawn towards novel cells; see the module docstring.
 
     Fitted per mission: ``novelty_`` (every cell's D in threshold units),
-    ``border_``, ``previous_`` (the last cell and its novelty), and of the
+    ``prior_`` (what ``novelty_`` started from: ``initial_novelty`` or the
+    memory's prior), ``annotated_`` (the memory's annotated cells, all False
+    without memory or with ``memory_annotated`` off), ``border_``,
+    ``previous_`` (the last cell and its novelty), and of the
     last step ``window_`` (its ``(row0, col0)`` corner on the grid) with
     ``phi_`` and ``phi_hat_`` on that window (the 5 x 5 cells around the
     drone, cut at the grid's edges; see "Cost per step").
@@ -237,6 +356,10 @@ class IPPPlanner(GridPlanner):
         border_width: int = 2,
         gradient_gain: float = 1.0,
         forward_penalty: float = 1.0,
+        memory_annotated: bool = True,
+        memory_prior: bool = True,
+        memory_decay: float = 0.5,
+        memory_travel_cost: float = 0.1,
     ) -> None:
         self.initial_novelty = initial_novelty
         self.visited_penalty = visited_penalty
@@ -244,6 +367,10 @@ class IPPPlanner(GridPlanner):
         self.border_width = border_width
         self.gradient_gain = gradient_gain
         self.forward_penalty = forward_penalty
+        self.memory_annotated = memory_annotated
+        self.memory_prior = memory_prior
+        self.memory_decay = memory_decay
+        self.memory_travel_cost = memory_travel_cost
 
     def _begin(self, spec: MissionSpec) -> None:
         if spec.thresholds is None:
@@ -259,16 +386,34 @@ class IPPPlanner(GridPlanner):
         self.alpha_ = alpha
         self.scale_ = beta - alpha if beta > alpha else 1.0
         self.beta_units_ = (beta - alpha) / self.scale_  # 1, or 0 when alpha == beta
-        self.novelty_ = np.full(self.grid_.shape, float(self.initial_novelty))
+        shape, memory = self.grid_.shape, spec.memory
+        if memory is not None:
+            problem = memory.problem(shape)
+            if problem is not None:
+                raise UserError(f"ipp planner: the mission memory does not fit the grid: {problem}")
+        self.annotated_ = np.zeros(shape, dtype=bool)
+        if self.memory_annotated and memory is not None:
+            self.annotated_ = np.array(memory.annotated, dtype=bool)
+            self.visited_ |= self.annotated_
+        if self.memory_prior and memory is not None:
+            self.prior_ = memory_prior(
+                memory, int(spec.mission), float(self.initial_novelty), float(self.memory_decay)
+            )
+        else:
+            self.prior_ = np.full(shape, float(self.initial_novelty))
+        self.novelty_ = self.prior_.copy()
+        # The cells the prior raised, for the boxed-in choice (module docstring).
+        rows, cols = np.nonzero(self.prior_ > float(self.initial_novelty))
+        self.remembered_ = (rows, cols, self.prior_[rows, cols])
         self.border_ = border_penalty_map(self.grid_.shape, self.border_penalty, self.border_width)
         self.rng_ = spec.rng
         self.previous_: tuple[Cell, float] | None = None
         self.phi_ = self.phi_hat_ = None
 
-    def _units(self, novelty: float) -> float:
-        """Novelty in threshold units; a NaN reading counts as an unseen cell."""
+    def _units(self, novelty: float, cell: Cell) -> float:
+        """Novelty in threshold units; a NaN reading counts as an unseen cell (its prior)."""
         if not np.isfinite(novelty):
-            return float(self.initial_novelty)
+            return float(self.prior_[cell])
         return (float(novelty) - self.alpha_) / self.scale_
 
     def _choose(self, here: Cell, observation: Observation) -> Cell | None:
@@ -277,7 +422,7 @@ class IPPPlanner(GridPlanner):
                 f"ipp planner: the observation at {tuple(here)} has no novelty; "
                 "ipp needs a novelty model (the pipeline flies the bootstrap planner first)"
             )
-        z = self._units(observation.novelty)
+        z = self._units(observation.novelty, here)
         self.novelty_[here] = z
         prev_novelty, heading = None, None
         if self.previous_ is not None:
@@ -312,4 +457,28 @@ class IPPPlanner(GridPlanner):
             choice = lowest(self.phi_hat_, [Cell(n.row - r0, n.col - c0) for n in fresh], self.rng_)
             return Cell(choice.row + r0, choice.col + c0)
         route = route_to_nearest_unvisited(self.grid_, here, self.home_, energy, self.visited_)
+        if route and len(self.remembered_[0]):
+            target = self._remembered_target(here, energy, route)
+            if target is not None:
+                return step_towards(here, target)
         return route[1] if route else None
+
+    def _remembered_target(self, here: Cell, energy: int, route: list[Cell]) -> Cell | None:
+        """Boxed in: the reachable, unvisited cell the prior raised with the largest
+        ``D - memory_travel_cost * d(here, .)``, if it beats the nearest unvisited cell
+        (the end of ``route``); ties go to the nearer, then the first in row-major order."""
+        rows, cols, values = self.remembered_
+        to_here = np.abs(rows - here.row) + np.abs(cols - here.col)
+        to_home = np.abs(rows - self.home_.row) + np.abs(cols - self.home_.col)
+        ok = ~self.visited_[rows, cols] & (to_here + to_home <= energy)
+        if not ok.any():
+            return None
+        score = np.where(ok, values - self.memory_travel_cost * to_here, -np.inf)
+        best = score.max()
+        tied = np.flatnonzero(score == best)
+        i = int(tied[np.argmin(to_here[tied])])
+        nearest = route[-1]
+        plain = self.novelty_[nearest] - self.memory_travel_cost * manhattan(here, nearest)
+        if not best > plain:
+            return None
+        return Cell(int(rows[i]), int(cols[i]))
