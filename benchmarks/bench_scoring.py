@@ -25,6 +25,7 @@ from novelmap.grid import Grid
 from novelmap.interfaces import LabelledPool
 from novelmap_novelty_flow.estimator import FlowNovelty
 from novelmap_novelty_knn.estimator import KNNNovelty
+from novelmap_novelty_mc_dropout.estimator import MCDropoutNovelty
 from novelmap_novelty_random.estimator import RandomNovelty
 from novelmap_novelty_softmax.estimator import SoftmaxNovelty
 from novelmap_segmenter_fcn.segmenter import FCNSegmenter
@@ -71,6 +72,10 @@ def run(case: dict, options) -> dict:
     out["softmax_score"] = timed(lambda: softmax.score(image, [cell]), r)
     random = RandomNovelty().fit(pool, seg, grid=grid, seed=0)
     out["random_score"] = timed(lambda: random.score(image, [cell]), r)
+    # The peer's estimator: 50 Monte-Carlo dropout passes (its default), and 10.
+    for samples in (50, 10):
+        mcd = MCDropoutNovelty(samples=samples).fit(pool, seg, grid=grid, seed=0)
+        out[f"mc_dropout{samples}_score"] = timed(lambda m=mcd: m.score(image, [cell]), r)
     knn = KNNNovelty().fit(pool, seg, grid=grid, seed=0)
     out["knn_pool_vectors"] = int(knn.pool_size_)
     out["knn_vectors"] = timed(lambda: knn.novelty(vectors), r)
@@ -84,6 +89,10 @@ def run(case: dict, options) -> dict:
     out["knn_added_vs_forward"] = ratio(out["knn_vectors"]["median_s"], embed_s)
     out["softmax_score_vs_forward"] = ratio(out["softmax_score"]["median_s"], proba_s)
     out["random_score_vs_forward"] = ratio(out["random_score"]["median_s"], embed_s)
+    for samples in (50, 10):
+        out[f"mc_dropout{samples}_vs_knn_score"] = ratio(
+            out[f"mc_dropout{samples}_score"]["median_s"], out["knn_score"]["median_s"]
+        )
     return out
 
 
@@ -99,6 +108,9 @@ def summary(row: dict) -> str:
         f"{100 * row['knn_added_vs_full_forward']:.1f} % of proba), "
         f"softmax score x{row['softmax_score_vs_forward']:.2f}, "
         f"random score x{row['random_score_vs_forward']:.3f}; "
+        f"knn score {ms('knn_score')}, mc_dropout score {ms('mc_dropout50_score')} "
+        f"(x{row['mc_dropout50_vs_knn_score']:.1f} of knn; 10 passes "
+        f"{ms('mc_dropout10_score')}); "
         f"flow fit {row['flow_fit_vectors']} vectors {row['flow_fit_s']:.1f} s; "
         f"peak {row['peak_rss_mb']:.0f} MiB"
     )

@@ -89,6 +89,11 @@ def scoring(rows: list[dict]) -> str:
              "vs predict_proba"],
             ["random: score", _ms(r["random_score"]), _x(r["random_score_vs_forward"], 4), ""],
         ]  # fmt: skip
+        for samples in (50, 10):
+            key = f"mc_dropout{samples}"
+            if f"{key}_score" in r:
+                out.append([f"mc_dropout ({samples} passes): score", _ms(r[f"{key}_score"]), "",
+                            f"x{r[f'{key}_vs_knn_score']:.1f} of knn's score"])  # fmt: skip
     return table(["what (one 128 px cell)", "median ms", "x forward pass", "note"], out)
 
 
