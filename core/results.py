@@ -32,11 +32,9 @@ behind are removed the next time the run is opened.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import shutil
-import socket
 import tempfile
 import zipfile
 import zlib
@@ -47,10 +45,10 @@ from typing import Any, TextIO
 import numpy as np
 import yaml
 
+from novelmap.dirlock import LOCK, DirectoryLock, current_umask
 from novelmap.errors import DamagedRunError, UserError
 
 MARKER = ".novelmap-run"
-LOCK = ".lock"
 CONFIG = "config.yaml"
 RUN_JSON = "run.json"
 METRICS = "metrics.jsonl"
@@ -67,13 +65,6 @@ OWNED = (COMPLETE, RUN_JSON, METRICS, CONFIG, FAILED, LOG, MISSIONS)
 CRASH_ENV = "NOVELMAP_TEST_CRASH_AT"
 
 
-def _umask() -> int:
-    # The umask can only be read by setting it; restore it at once.
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> None:
     """Call ``write(file)`` on a temporary file next to ``path``, then rename it into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -84,7 +75,7 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
             fh.flush()
             os.fsync(fh.fileno())
         # mkstemp creates the file private (0600); give it the usual mode.
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -130,7 +121,7 @@ class RunStore:
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
-        self._lock_fd: int | None = None
+        self._lock = DirectoryLock(self.root, "wait for it to finish, or use another --out")
 
     def damaged(self, name: str | Path, problem: str) -> DamagedRunError:
         """The error for a file ``name`` of this run that does not read back."""
@@ -166,33 +157,12 @@ class RunStore:
 
     # -- the lock -----------------------------------------------------------------
     def lock(self) -> None:
-        """Hold the run directory for this process; a second one is refused in one line.
-
-        The lock is an ``flock`` on ``.lock``, so the kernel releases it when
-        its holder dies: a lock left by a killed process is simply taken over.
-        """
-        path = self.root / LOCK
-        if path.is_symlink():
-            path.unlink()  # never lock (or write) a file outside the run directory
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666 & ~_umask())
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            owner = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
-            os.close(fd)
-            raise UserError(
-                f"{self.root}: in use by {owner[:200]}; wait for it to finish, or use another --out"
-            ) from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
-        self._lock_fd = fd
+        """Hold the run directory for this process; a second one is refused in one line
+        (see ``novelmap.dirlock``: a killed holder's lock is taken over)."""
+        self._lock.acquire()
 
     def unlock(self) -> None:
-        if self._lock_fd is not None:
-            with contextlib.suppress(OSError):
-                os.ftruncate(self._lock_fd, 0)
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        self._lock.release()
 
     @contextlib.contextmanager
     def locked(self) -> Iterator[RunStore]:

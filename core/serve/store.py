@@ -29,24 +29,20 @@ refused and a killed one is simply taken over.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
-import os
 import re
 import shutil
-import socket
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
+from novelmap.dirlock import LOCK, DirectoryLock
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.results import atomic_write, json_safe, write_json, write_text
 
 MARKER = ".novelmap-serve"
-LOCK = ".lock"
 CONFIG = "config.yaml"
 SERVICE = "service.json"
 SESSIONS = "sessions"
@@ -54,18 +50,12 @@ SESSION = "session.json"
 SESSION_ID = re.compile(r"^[a-z0-9]{1,32}$")
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)  # the umask can only be read by setting it; restore it at once
-    os.umask(mask)
-    return mask
-
-
 class StateStore:
     """Reads and writes one service state directory; the only code that knows its layout."""
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
-        self._lock_fd: int | None = None
+        self._lock = DirectoryLock(self.root, "stop that service, or use another --state")
 
     def damaged(self, name: str | Path, problem: str) -> DamagedRunError:
         return DamagedRunError(
@@ -102,28 +92,10 @@ class StateStore:
 
     def lock(self) -> None:
         """Hold the directory for this process; a second service is refused in one line."""
-        path = self.root / LOCK
-        if path.is_symlink():
-            path.unlink()
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666 & ~_umask())
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            owner = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
-            os.close(fd)
-            raise UserError(
-                f"{self.root}: in use by {owner[:200]}; stop that service, or use another --state"
-            ) from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
-        self._lock_fd = fd
+        self._lock.acquire()
 
     def unlock(self) -> None:
-        if self._lock_fd is not None:
-            with contextlib.suppress(OSError):
-                os.ftruncate(self._lock_fd, 0)
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        self._lock.release()
 
     # -- the config ---------------------------------------------------------------
     def stored_hash(self) -> str | None:
