@@ -476,14 +476,9 @@ class FCNSegmenter(Segmenter):
         if layer is not None:
             stride = LAYER_STRIDES[layer]
             fh, fw = -(-h // stride), -(-w // stride)
-        device = self._network_device()
         with torch_runtime(self.threads), torch.inference_mode():
             net.eval()
-            for start in range(0, len(images), self.predict_batch_size):
-                part = slice(start, start + self.predict_batch_size)
-                x = pad_to_multiple(
-                    to_network_input(images[part], self.band_mean_, self.band_std_), OUTPUT_STRIDE
-                ).to(device)
+            for part, x in self._input_batches(images):
                 proba = feats = None
                 if logits:
                     scores, out = net(x, features=() if layer is None else (layer,))
@@ -494,6 +489,15 @@ class FCNSegmenter(Segmenter):
                 if feats is not None:
                     feats = feats[:, :, :fh, :fw].permute(0, 2, 3, 1).cpu()
                 yield part, proba, feats
+
+    def _input_batches(self, images: np.ndarray):
+        """``(slice, network input)`` per batch of ``predict_batch_size`` cells: normalised,
+        padded to the encoder's stride, on the network's device."""
+        device = self._network_device()
+        for start in range(0, len(images), self.predict_batch_size):
+            part = slice(start, start + self.predict_batch_size)
+            x = to_network_input(images[part], self.band_mean_, self.band_std_)
+            yield part, pad_to_multiple(x, OUTPUT_STRIDE).to(device)
 
     def _network_device(self) -> torch.device:
         device = getattr(self, "device_", None)
@@ -554,11 +558,7 @@ class FCNSegmenter(Segmenter):
         masks = None
         with torch_runtime(self.threads), torch.inference_mode():
             net.eval()
-            for start in range(0, len(images), self.predict_batch_size):
-                part = slice(start, start + self.predict_batch_size)
-                x = pad_to_multiple(
-                    to_network_input(images[part], self.band_mean_, self.band_std_), OUTPUT_STRIDE
-                ).to(device)
+            for part, x in self._input_batches(images):
                 if masks is None:
                     shape = (
                         net.fc6.conv.out_channels,
