@@ -353,9 +353,14 @@ class RunStore:
 
     def read_maps(self, mission: int) -> dict[str, np.ndarray]:
         name = Path(MISSIONS) / f"{mission:03d}" / "maps.npz"
-        path = self.root / name
-        if not path.is_file():
+        if not (self.root / name).is_file():
             raise self.damaged(name, "missing")
+        return self._read_npz(name)
+
+    def _read_npz(self, name: Path) -> dict[str, np.ndarray]:
+        """The arrays of the ``.npz`` at ``name`` (relative to the run); what does not
+        read back (not an archive, cut short, corrupt) is a ``DamagedRunError``."""
+        path = self.root / name
         if not zipfile.is_zipfile(path):
             raise self.damaged(name, "not a .npz archive")
         try:
@@ -379,15 +384,7 @@ class RunStore:
     def read_state_npz(self, mission: int, name: str) -> dict[str, np.ndarray]:
         """The arrays of a state ``.npz`` of a committed mission; what does not read back
         (missing, not an archive, cut short) is a ``DamagedRunError``."""
-        path = self.state_file(mission, name)
-        where = path.relative_to(self.root)
-        if not zipfile.is_zipfile(path):
-            raise self.damaged(where, "not a .npz archive")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                return {k: data[k] for k in data.files}
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-            raise self.damaged(where, f"not a readable .npz ({str(exc)[:80]})") from None
+        return self._read_npz(self.state_file(mission, name).relative_to(self.root))
 
     def read_state_json(self, mission: int, name: str) -> dict[str, Any]:
         path = self.state_file(mission, name)

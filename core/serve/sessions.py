@@ -394,19 +394,23 @@ class Session:
                 f"GET /sessions/{self.sid}/retrain says done",
             )
 
+    def _refuse_while_flying(self, before: str) -> None:
+        current = self._current()
+        if current is not None:
+            n = current["mission"]
+            raise ApiError(
+                409,
+                f"mission {n} is still open ({current['state']}); end it {before} "
+                f"with POST /sessions/{self.sid}/missions/{n}/end",
+            )
+
     def open_mission(
         self, home: tuple[int, int] | None, home_xy: tuple[float, float] | None, energy: int | None
     ) -> dict[str, Any]:
         svc = self.service
         with self.lock:
             self._refuse_while_retraining()
-            current = self._current()
-            if current is not None:
-                raise ApiError(
-                    409,
-                    f"mission {current['mission']} is still open ({current['state']}); end it "
-                    f"with POST /sessions/{self.sid}/missions/{current['mission']}/end",
-                )
+            self._refuse_while_flying("before opening another")
             if home is not None and home_xy is not None:
                 raise ApiError(422, "give home as [row, col] or home_xy as [x, y], not both")
             start = None
@@ -651,13 +655,7 @@ class Session:
     def request_retrain(self) -> dict[str, Any]:
         with self.lock:
             self._refuse_while_retraining()
-            current = self._current()
-            if current is not None:
-                raise ApiError(
-                    409,
-                    f"mission {current['mission']} is open ({current['state']}); end it before "
-                    "retraining",
-                )
+            self._refuse_while_flying("before retraining")
             closed = [m for m in self.data["missions"] if m["state"] in ("ended", "aborted")]
             if not closed or not self.collected:
                 raise ApiError(409, "nothing to train on yet: fly and end a mission first")

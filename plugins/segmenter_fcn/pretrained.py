@@ -64,6 +64,23 @@ MAX_MISMATCH_LINES = 20
 _BN_BUFFERS = ("weight", "bias", "running_mean", "running_var")
 
 
+def read_head(path: str, what: str, fault) -> bytes:
+    """The first 4 bytes of ``path``; a missing, unreadable or empty file is one
+    ``UserError`` line (``fault(path, reason)`` for what is not ``what`` at all)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such {what} file") from None
+    except IsADirectoryError:
+        raise fault(path, "it is a directory") from None
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    if not head:
+        raise fault(path, "the file is empty")
+    return head
+
+
 def _not_a_state_dict(path: str, reason: str) -> UserError:
     return UserError(f"{path}: not a VGG-16 state dict ({reason})")
 
@@ -76,17 +93,7 @@ def read_state_dict(path: str) -> dict[str, torch.Tensor]:
     is a one-line ``UserError``; torch's messages are not passed on.
     """
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(4)
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such pretrained weights file") from None
-    except IsADirectoryError:
-        raise _not_a_state_dict(path, "it is a directory") from None
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read the pretrained weights ({exc.strerror})") from None
-    if not head:
-        raise _not_a_state_dict(path, "the file is empty")
+    head = read_head(path, "pretrained weights", _not_a_state_dict)
     is_zip = head == b"PK\x03\x04"
     if is_zip and not zipfile.is_zipfile(path):
         raise _not_a_state_dict(path, "truncated or damaged zip archive")

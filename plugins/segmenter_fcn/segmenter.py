@@ -75,7 +75,7 @@ from novelmap_segmenter_fcn.network import (
     freeze_boundary,
 )
 from novelmap_segmenter_fcn.params import FCNParams
-from novelmap_segmenter_fcn.pretrained import load_into, map_encoder, read_state_dict
+from novelmap_segmenter_fcn.pretrained import load_into, map_encoder, read_head, read_state_dict
 from novelmap_segmenter_fcn.training import (
     apply_symmetry,
     augment_batch,
@@ -763,17 +763,7 @@ def _read_checkpoint(path: str) -> object:
     before torch reads it; torch's own messages (and its advice to switch
     ``weights_only`` off) are never passed on.
     """
-    try:
-        with open(path, "rb") as f:
-            head = f.read(4)
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such checkpoint file") from None
-    except IsADirectoryError:
-        raise _not_a_checkpoint(path, "it is a directory") from None
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read the checkpoint ({exc.strerror})") from None
-    if not head:
-        raise _not_a_checkpoint(path, "the file is empty")
+    head = read_head(path, "checkpoint", _not_a_checkpoint)
     if head != _ZIP_MAGIC:
         raise _not_a_checkpoint(path, "not a torch zip archive")
     if not zipfile.is_zipfile(path):
