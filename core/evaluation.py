@@ -27,7 +27,7 @@ confusion matrix block by block while it fills in the label map it returns.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -38,6 +38,8 @@ from novelmap.interfaces import Cell, MapData, Segmenter
 
 #: A predicted block: ``(y0, y1, x0, x1)`` in grid-extent pixels, and its labels.
 Block = tuple[tuple[int, int, int, int], np.ndarray]
+#: Called with each batch's camera images and cells before they are predicted.
+BatchCallback = Callable[[np.ndarray, list[Cell]], None]
 
 
 def grid_extent(grid: Grid) -> tuple[int, int]:
@@ -73,12 +75,19 @@ def _batches(cells: list[Cell], size: int) -> Iterator[list[Cell]]:
 
 
 def _tiled_blocks(
-    segmenter: Segmenter, data: MapData, grid: Grid, batch_size: int
+    segmenter: Segmenter,
+    data: MapData,
+    grid: Grid,
+    batch_size: int,
+    on_batch: BatchCallback | None = None,
 ) -> Iterator[Block]:
     """One block per cell: argmax of its own tile, margin cropped off."""
     s, m = grid.cell_size, grid.margin
     for batch in _batches(list(grid.cells()), batch_size):
-        proba = _predict(segmenter, grid.stack_images(data, batch))
+        images = grid.stack_images(data, batch)
+        if on_batch is not None:
+            on_batch(images, batch)
+        proba = _predict(segmenter, images)
         labels = proba[:, m : m + s, m : m + s].argmax(axis=-1)
         for cell, block in zip(batch, labels, strict=True):
             yield grid.window(cell), block
@@ -122,12 +131,24 @@ def _overlapping_blocks(
 
 
 def iter_predicted_blocks(
-    segmenter: Segmenter, data: MapData, grid: Grid, overlap: int = 0, batch_size: int = 32
+    segmenter: Segmenter,
+    data: MapData,
+    grid: Grid,
+    overlap: int = 0,
+    batch_size: int = 32,
+    on_batch: BatchCallback | None = None,
 ) -> Iterator[Block]:
-    """Predicted label blocks that together cover the grid's extent exactly once."""
+    """Predicted label blocks that together cover the grid's extent exactly once.
+
+    ``on_batch`` sees each batch of camera images (``Grid.cell_image``) before
+    it is predicted, for work that shares the pass; overlap 0 only, since
+    overlapping tiles are not camera images.
+    """
     _check_arguments(data, grid, overlap, batch_size)
     if overlap == 0:
-        return _tiled_blocks(segmenter, data, grid, batch_size)
+        return _tiled_blocks(segmenter, data, grid, batch_size, on_batch)
+    if on_batch is not None:
+        raise ValueError("iter_predicted_blocks: on_batch needs overlap 0")
     return _overlapping_blocks(segmenter, data, grid, int(overlap), batch_size)
 
 
@@ -168,6 +189,7 @@ def evaluate_map(
     ignore_index: int,
     overlap: int = 0,
     batch_size: int = 32,
+    on_batch: BatchCallback | None = None,
 ) -> tuple[dict, np.ndarray]:
     """Scores of the segmenter over the grid's cells, and the predicted label map.
 
@@ -177,6 +199,7 @@ def evaluate_map(
     truth and prediction; ``miou``, the mean over the other classes
     (``novelmap.metrics``); ``pixel_accuracy``; and ``pixels``, the number of
     pixels evaluated. Only labelled pixels inside grid cells count.
+    ``on_batch`` as in :func:`iter_predicted_blocks`.
     """
     if data.labels.shape[:2] != data.image.shape[:2]:
         raise UserError(
@@ -186,7 +209,7 @@ def evaluate_map(
     truth = grid_truth(data, grid, ignore_index)
     prediction = np.zeros(truth.shape, dtype=np.int32)
     confusion = np.zeros((n_classes, n_classes), dtype=np.int64)
-    blocks = iter_predicted_blocks(segmenter, data, grid, overlap, batch_size)
+    blocks = iter_predicted_blocks(segmenter, data, grid, overlap, batch_size, on_batch)
     for (y0, y1, x0, x1), labels in blocks:
         prediction[y0:y1, x0:x1] = labels
         confusion += metrics.confusion_matrix(truth[y0:y1, x0:x1], labels, n_classes, ignore_index)

@@ -58,8 +58,9 @@ from novelmap.preflight import RunPlan, preflight
 from novelmap.progress import Progress
 from novelmap.registry import Registry, get_registry
 from novelmap.results import RunStore, json_safe, write_json, write_npz
-from novelmap.scoring import score_map
+from novelmap.scoring import NoveltyField, score_map
 from novelmap.seeding import derive_rng, derive_seed
+from novelmap.shared_forward import SharedForward
 from novelmap.starts import mission_start
 from novelmap.windowed import any_labelled
 
@@ -100,12 +101,20 @@ class MissionPlan:
 
 @dataclass(frozen=True)
 class Learned:
-    """What the post-flight learning step produced besides the loop's new state."""
+    """What the post-flight learning step produced besides the loop's new state.
 
-    patch_novelty: np.ndarray
+    ``patch_novelty`` is None when nothing reads the survey's novelty map
+    (:meth:`MissionLoop.needs_novelty_map`); ``evaluation`` is
+    ``evaluate_map``'s ``(scores, prediction)`` when ``learn`` was asked to
+    evaluate, with ``seconds_evaluate`` its time.
+    """
+
+    patch_novelty: np.ndarray | None
     calibration: str
     seconds_train: float
     seconds_refit: float
+    evaluation: tuple[dict[str, Any], np.ndarray] | None = None
+    seconds_evaluate: float = 0.0
 
 
 def observation_from_heatmap(cell: Cell, energy_left: int, heat: np.ndarray | None) -> Observation:
@@ -165,6 +174,9 @@ class MissionLoop:
         self.calibration_grid, self.test_grid = plan.calibration_grid, plan.test_grid
         self.labels: dict[str, str] = {}
         self.segmenter = self._build(registry, "segmenter", config.segmenter)
+        # What estimators get: passes through, except in the survey pass, where
+        # prediction and embedding share one forward pass per batch.
+        self.shared = SharedForward(self.segmenter)
         self.estimator = self._build(registry, "novelty", config.novelty)
         self.planner = self._build(registry, "planner", config.planner)
         self.bootstrap = self._build(registry, "planner", None, config.missions.bootstrap_planner)
@@ -254,8 +266,8 @@ class MissionLoop:
         ``learn`` did (same derived seed), take the stored thresholds, rescore the map."""
         self._refit_novelty(mission, pool)
         self.thresholds = thresholds
-        # The oracle plans on every cell's novelty under the restored model.
-        _, self.cell_novelty = self._score_map(self.grid, self.world.survey)
+        if self.needs_novelty_map():  # e.g. the oracle plans on every cell's novelty
+            _, self.cell_novelty = self._score_map(self.grid, self.world.survey)
 
     # -- one mission ------------------------------------------------------------
     def plan_mission(
@@ -369,15 +381,33 @@ class MissionLoop:
             ]
         return select_for_annotation(new, budget, novelty)
 
+    def needs_novelty_map(self) -> bool:
+        """Whether anything reads the survey's novelty map: the saved maps, a planner
+        that plans on map novelty, or calibration without a calibration map."""
+        return (
+            self.config.output.save_maps
+            or self.planner.uses_map_novelty
+            or self.bootstrap.uses_map_novelty
+            or self.world.calibration is None
+            or self.calibration_grid is None
+        )
+
     def learn(
         self,
         mission: int,
         pool: LabelledPool,
         phase: Callable[[str], None] | None = None,
         on_epoch: Callable[[int, float], None] | None = None,
+        evaluate: bool = False,
     ) -> Learned:
         """The post-flight steps: retrain on ``pool``, refit the novelty estimator,
-        rescore the map and recalibrate alpha and beta (seeds derived from ``mission``)."""
+        rescore the map and recalibrate alpha and beta (seeds derived from
+        ``mission``); with ``evaluate``, evaluate the segmenter too.
+
+        Where the evaluation predicts the survey cell by cell (``evaluation.map``
+        survey, overlap 0), the novelty map is scored in the same pass: one
+        forward pass per cell gives both (``novelmap.shared_forward``).
+        """
         cfg = self.config
         phase = phase or self.progress.phase
         t0 = time.perf_counter()
@@ -396,10 +426,54 @@ class MissionLoop:
         t0 = time.perf_counter()
         phase("refitting novelty")
         self._refit_novelty(mission, pool)
-        patch_novelty, self.cell_novelty = self._score_map(self.grid, self.world.survey)
-        calibration_source = self._calibrate(pool)
         t_refit = time.perf_counter() - t0
-        return Learned(patch_novelty, calibration_source, t_train, t_refit)
+        cfg_eval = cfg.evaluation
+        shared = evaluate and cfg_eval.map == "survey" and cfg_eval.overlap == 0
+        evaluation, t_eval, patch_novelty = None, 0.0, None
+        t0 = time.perf_counter()
+        if shared:
+            phase("evaluating")
+            evaluation, field = self._evaluate(self.needs_novelty_map())
+            if field is not None:
+                patch_novelty, self.cell_novelty = field.result()
+            t_eval = time.perf_counter() - t0
+        elif self.needs_novelty_map():
+            patch_novelty, self.cell_novelty = self._score_map(self.grid, self.world.survey)
+            t_refit += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        calibration_source = self._calibrate(pool)
+        t_refit += time.perf_counter() - t0
+        if evaluate and not shared:
+            t0 = time.perf_counter()
+            phase("evaluating")
+            evaluation, _ = self._evaluate(False)
+            t_eval = time.perf_counter() - t0
+        return Learned(patch_novelty, calibration_source, t_train, t_refit, evaluation, t_eval)
+
+    def _evaluate(self, with_novelty: bool) -> tuple[tuple[dict, np.ndarray], NoveltyField | None]:
+        """mIoU of the segmenter on the evaluation map; with ``with_novelty`` (survey,
+        overlap 0 only) the survey's novelty map from the same forward passes."""
+        cfg = self.config.evaluation
+        on_test = cfg.map == "test"
+        data = self.world.test if on_test else self.world.survey
+        grid = self.test_grid if on_test else self.grid
+        field = NoveltyField(grid) if with_novelty else None
+
+        def score(images: np.ndarray, cells: list[Cell]) -> None:
+            field.add(cells, self._score(images, cells))
+
+        with self.shared.sharing(), guard(self.label(self.segmenter), "predict_proba()"):
+            scores, prediction = evaluate_map(
+                self.shared,
+                data,
+                grid,
+                self.world.n_classes,
+                self.world.ignore_index,
+                overlap=cfg.overlap,
+                batch_size=cfg.batch_size,
+                on_batch=score if with_novelty else None,
+            )
+        return (scores, prediction), field
 
     def run_mission(self, mission: int) -> dict[str, Any]:
         cfg, grid, survey = self.config, self.grid, self.world.survey
@@ -424,24 +498,12 @@ class MissionLoop:
         collected = self.new_cells(path, plan)
         self.pool_cells.extend(collected)
         pool = self._pool()
-        learned = self.learn(mission, pool)
+        learned = self.learn(mission, pool, evaluate=True)
         patch_novelty, calibration_source = learned.patch_novelty, learned.calibration
         t_train, t_refit = learned.seconds_train, learned.seconds_refit
-
-        t0 = time.perf_counter()
-        self.progress.phase("evaluating")
-        on_test = cfg.evaluation.map == "test"
-        with guard(self.label(self.segmenter), "predict_proba()"):
-            scores, prediction = evaluate_map(
-                self.segmenter,
-                self.world.test if on_test else survey,
-                self.test_grid if on_test else grid,
-                self.world.n_classes,
-                self.world.ignore_index,
-                overlap=cfg.evaluation.overlap,
-                batch_size=cfg.evaluation.batch_size,
-            )
-        t_eval = time.perf_counter() - t0
+        assert learned.evaluation is not None
+        scores, prediction = learned.evaluation
+        t_eval = learned.seconds_evaluate
 
         alpha, beta = self.thresholds
         record = {
@@ -520,7 +582,7 @@ class MissionLoop:
         with guard(self.label(self.estimator), "fit()"):
             self.estimator.fit(
                 pool,
-                self.segmenter,
+                self.shared,
                 grid=self.grid,
                 seed=derive_seed(self.config.seed, mission, "novelty"),
             )
