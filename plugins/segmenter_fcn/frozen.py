@@ -33,7 +33,7 @@ import hashlib
 import torch
 
 from novelmap_segmenter_fcn.network import FCN8s
-from novelmap_segmenter_fcn.training import apply_symmetry
+from novelmap_segmenter_fcn.training import apply_symmetry, to_device
 
 
 def input_key(x: torch.Tensor) -> bytes:
@@ -113,6 +113,6 @@ class FrozenFeatures:
         # Ordinary tensors even when called under inference mode (the validation
         # loss), so that a training step may use them later; no autograd graph.
         with torch.inference_mode(False), torch.no_grad():
-            t = apply_symmetry(xi, code, square).unsqueeze(0).to(device)
+            t = to_device(apply_symmetry(xi, code, square).unsqueeze(0), device)
             out = net.forward_front(t, boundary)
         return out

@@ -87,6 +87,7 @@ from novelmap_segmenter_fcn.training import (
     pad_labels,
     pad_to_multiple,
     split_validation,
+    to_device,
     to_network_input,
     torch_runtime,
 )
@@ -272,7 +273,7 @@ class FCNSegmenter(Segmenter):
                 if pretrained is not None:
                     load_into(self.network_, pretrained)
                 self.in_channels_, self.n_classes_ = images.shape[3], n_classes
-            self.network_.to(device)
+            self.network_.to(device, memory_format=torch.channels_last)
             self.device_ = device
             self._apply_freeze(self.network_, boundary)
             self.ignore_index_ = ignore_index
@@ -398,7 +399,7 @@ class FCNSegmenter(Segmenter):
                         continue  # an all-unlabelled batch has no loss to descend
                     yb = yb.to(device)
                     if frozen is None:
-                        logits, _ = net(xb.to(device))
+                        logits, _ = net(to_device(xb, device))
                     else:
                         logits = self._frozen_logits(x, batch, codes)
                     loss = F.cross_entropy(logits, yb, weight=weights, ignore_index=ignore)
@@ -445,7 +446,7 @@ class FCNSegmenter(Segmenter):
         for start in range(0, len(indices), self.predict_batch_size):
             batch = indices[start : start + self.predict_batch_size]
             if getattr(self, "_frozen", None) is None:
-                logits, _ = net(x[batch].to(self.device_))
+                logits, _ = net(to_device(x[batch], self.device_))
             else:
                 logits = self._frozen_logits(x, batch, [0] * len(batch))
             yb = y[batch].to(self.device_)
@@ -497,7 +498,7 @@ class FCNSegmenter(Segmenter):
         for start in range(0, len(images), self.predict_batch_size):
             part = slice(start, start + self.predict_batch_size)
             x = to_network_input(images[part], self.band_mean_, self.band_std_)
-            yield part, pad_to_multiple(x, OUTPUT_STRIDE).to(device)
+            yield part, to_device(pad_to_multiple(x, OUTPUT_STRIDE), device)
 
     def _network_device(self) -> torch.device:
         device = getattr(self, "device_", None)
@@ -691,7 +692,7 @@ class FCNSegmenter(Segmenter):
         net.eval()
         for name, value in arch.items():
             setattr(self, name, value)
-        self.network_ = net.to(device)
+        self.network_ = net.to(device, memory_format=torch.channels_last)
         self.device_ = device
         self.in_channels_ = fields["in_channels"]
         self.n_classes_ = fields["n_classes"]

@@ -80,6 +80,14 @@ def to_network_input(images: np.ndarray, mean: np.ndarray, std: np.ndarray) -> t
     return torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32))
 
 
+def to_device(x: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """``x`` on ``device``; images (4-D) channels last, which the convolutions
+    run on much faster on CPU (BENCHMARKS.md, segmenter)."""
+    if x.dim() == 4:
+        return x.to(device, memory_format=torch.channels_last)
+    return x.to(device)
+
+
 def padding_for(size: int, multiple: int) -> int:
     return -size % multiple
 
