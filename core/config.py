@@ -45,8 +45,9 @@ from novelmap.registry import Registry, get_registry
 from novelmap.yaml_loading import YamlProblem, cut, load_yaml, show
 
 #: Bumped whenever a default changes what a run computes (2: mission memory on
-#: by default, spread starts that do not cycle); part of every config hash.
-RESULTS_VERSION = 2
+#: by default, spread starts that do not cycle; 3: the fcn warm-starts after
+#: mission 1 with 8 epochs, channels-last kernels); part of every config hash.
+RESULTS_VERSION = 3
 
 #: The plugin of each section when the config names none.
 DEFAULT_PLUGINS = {"world": "synthetic", "segmenter": "fcn", "novelty": "knn", "planner": "ipp"}

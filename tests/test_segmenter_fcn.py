@@ -260,19 +260,27 @@ def test_warm_start_continues_and_cold_start_reinitialises(textured):
     images, labels = textured
     options = {"width": 0.125, "epochs": 4, "batch_size": 4, "val_fraction": 0, "dropout": 0}
 
-    cold = FCNSegmenter(**options).fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
+    cold = FCNSegmenter(**options, warm_start=False)
+    cold.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
     once = state(cold)
     cold.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
     assert same_state(state(cold), once)  # refit from scratch: the same weights again
 
-    warm = FCNSegmenter(**options, warm_start=True)
+    warm = FCNSegmenter(**options, warm_start_epochs=2)  # warm_start is the default
     warm.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
     assert same_state(state(warm), once)  # the first fit of a warm model starts fresh
     first_losses = [h["loss"] for h in warm.history_]
+    assert len(first_losses) == 4  # a fresh fit has ``epochs``
     warm.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
     assert not same_state(state(warm), once)
+    assert len(warm.history_) == 2  # a warm one ``warm_start_epochs``
     # It went on from where it was: its first epoch beats the fresh model's last.
     assert warm.history_[0]["loss"] < first_losses[-1]
+
+    every = FCNSegmenter(**options, warm_start_epochs=None)
+    every.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
+    every.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
+    assert len(every.history_) == 4  # None: ``epochs`` for every fit
 
 
 def test_warm_start_refuses_another_class_count():

@@ -411,7 +411,7 @@ def test_the_cache_changes_nothing(pool, augment, freeze):
 
 def test_the_cache_is_keyed_by_content_and_dropped_when_the_frozen_weights_change(pool):
     images, labels = pool
-    seg = fit(images, labels, augment=False, freeze="encoder", val_fraction=0)
+    seg = fit(images, labels, augment=False, freeze="encoder", val_fraction=0, warm_start=False)
     assert seg.feature_cache_info_["misses"] == len(images)
     order = np.array([3, 0, 5, 1, 4, 2])
     fit(images[order], labels[order], seed=0, seg=seg)  # same cells, another order
@@ -423,11 +423,11 @@ def test_the_cache_is_keyed_by_content_and_dropped_when_the_frozen_weights_chang
 
 def test_a_frozen_encoder_keeps_the_first_fits_band_statistics(pool):
     images, labels = pool
-    seg = fit(images[:3], labels[:3], freeze="encoder", max_steps=1)
+    seg = fit(images[:3], labels[:3], freeze="encoder", max_steps=1, warm_start=False)
     mean = seg.band_mean_.copy()
     fit(images[3:] * 0.5, labels[3:], seg=seg, seed=1)
     np.testing.assert_array_equal(seg.band_mean_, mean)
-    free = fit(images[:3], labels[:3], max_steps=1)
+    free = fit(images[:3], labels[:3], max_steps=1, warm_start=False)
     fit(images[3:] * 0.5, labels[3:], seg=free, seed=1)
     assert not np.array_equal(free.band_mean_, mean)
 

@@ -67,7 +67,12 @@ class FCNParams(BaseModel):
     patience: int = Field(
         5, ge=1, description="epochs without a better validation loss before stopping"
     )
-    warm_start: bool = Field(False, description="a new fit continues from the current weights")
+    warm_start: bool = Field(
+        True, description="a new fit continues from the current weights (after mission 1)"
+    )
+    warm_start_epochs: int | None = Field(
+        8, ge=1, description="maximum epochs of a warm-started fit (None: epochs)"
+    )
     # -- runtime ------------------------------------------------------------
     threads: int | None = Field(
         None, ge=1, description="torch CPU threads during fit/predict (None: torch's default)"

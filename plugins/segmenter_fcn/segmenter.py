@@ -18,7 +18,9 @@ Data handling, in order:
 
 Training: cross-entropy with ``ignore_index`` and optional inverse-frequency
 class weights; a random dihedral symmetry per cell as augmentation; Adam or
-SGD; at most ``epochs`` passes and ``max_steps`` steps. With ``val_fraction >
+SGD; at most ``epochs`` passes (``warm_start_epochs`` when a fit continues from
+the last one's weights, the default from the second fit on) and ``max_steps``
+steps. With ``val_fraction >
 0`` a random share of the pool is held out, training stops after ``patience``
 epochs without a lower validation loss, and the weights of the best epoch are
 kept. Every random draw (initialisation, split, shuffling, augmentation,
@@ -131,7 +133,8 @@ class FCNSegmenter(Segmenter):
         class_weights: str = "none",
         val_fraction: float = 0.1,
         patience: int = 5,
-        warm_start: bool = False,
+        warm_start: bool = True,
+        warm_start_epochs: int | None = 8,
         pretrained: str | None = None,
         freeze: str = "none",
         feature_cache_mb: int = 1024,
@@ -156,6 +159,7 @@ class FCNSegmenter(Segmenter):
         self.val_fraction = val_fraction
         self.patience = patience
         self.warm_start = warm_start
+        self.warm_start_epochs = warm_start_epochs
         self.pretrained = pretrained
         self.freeze = freeze
         self.feature_cache_mb = feature_cache_mb
@@ -231,7 +235,9 @@ class FCNSegmenter(Segmenter):
         Without ``warm_start`` (or on the first call) the network and the band
         statistics are built afresh from ``seed``; with it, training continues
         from the current weights, which must have been fitted on the same band
-        and class counts. ``on_epoch(epoch, loss)`` gets the 1-based epoch and
+        and class counts, for at most ``warm_start_epochs`` epochs (``epochs``
+        if None): the pool of mission N holds mission N-1's, which the weights
+        have already learnt. ``on_epoch(epoch, loss)`` gets the 1-based epoch and
         the mean training loss of its batches. The validation split, shuffling,
         augmentation and dropout all draw from the same ``seed``.
 
@@ -296,7 +302,10 @@ class FCNSegmenter(Segmenter):
             if boundary is not None:
                 self._frozen = self._prepare_frozen(x, boundary)
             try:
-                self._train(x, y, train_idx, val_idx, weights, generator, on_epoch)
+                epochs = self.epochs
+                if warm and self.warm_start_epochs is not None:
+                    epochs = self.warm_start_epochs
+                self._train(x, y, train_idx, val_idx, weights, generator, on_epoch, epochs)
             finally:
                 if self._frozen is not None:
                     cache = self._frozen["cache"]
@@ -363,6 +372,7 @@ class FCNSegmenter(Segmenter):
         weights: torch.Tensor | None,
         generator: torch.Generator,
         on_epoch: EpochCallback | None,
+        epochs: int,
     ) -> None:
         net = self.network_
         optimizer = self._make_optimizer(net)
@@ -375,7 +385,7 @@ class FCNSegmenter(Segmenter):
         square = x.shape[-1] == x.shape[-2]
         net.set_generator(generator)
         try:
-            for epoch in range(1, self.epochs + 1):
+            for epoch in range(1, epochs + 1):
                 net.train()
                 for module in net.frozen_modules(frozen and frozen["boundary"]):
                     module.eval()  # frozen batch norm keeps its running statistics
