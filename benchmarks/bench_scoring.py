@@ -9,12 +9,23 @@ is under 10 % of the per-image time, i.e. of the whole forward pass.
 ``score`` times the whole call (its own forward pass included). The random
 control needs no forward pass at all.
 
+The flow scores through its frozen fast path (``novelty_flow/frozen.py``);
+zuko's own ``log_prob`` on the same fit is timed too (``flow_vectors_zuko``,
+the path before issue 16), so the speed-up is a same-run ratio. Issue 16's
+other levers are timed on the frozen path: a mission step's ``batch_cells``
+cells scored in one call (against ``predict_proba`` on one cell and on the
+same batch, per cell), and fewer transforms or a smaller whitened dimension
+(``flow_levers``, fitted for a few steps only: the cost does not depend on
+the weights).
+
 The segmenter is trained for a few steps only: the forward cost does not
 depend on the weights. The estimators are fitted on 200 cells, i.e. 12,800
 patch vectors; the flow's fit time on them is reported too.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 from common import ratio, timed, timed_once
@@ -33,11 +44,19 @@ from novelmap_segmenter_fcn.segmenter import FCNSegmenter
 #: The estimators' default patch grid (an 8 x 8 grid of 16 px patches per 128 px cell).
 PATCH_GRID = 8
 
+#: Issue 16's cheaper flow settings, timed on one cell (defaults: 3 transforms, pca_dim 32).
+FLOW_LEVERS = {
+    "transforms_2": {"transforms": 2},
+    "transforms_1": {"transforms": 1},
+    "pca_dim_4": {"pca_dim": 4},
+}
+
 
 def cases(options) -> list[dict]:
     if options.quick:
-        return [{"cells": 4, "pool": 8, "flow_max_steps": 5}]
-    return [{"cells": 24, "pool": 200, "flow_max_steps": 1000}]
+        return [{"cells": 4, "pool": 8, "flow_max_steps": 5, "batch_cells": 4}]
+    # 32 cells: the evaluation's score_map batch and the estimators' embed batch.
+    return [{"cells": 24, "pool": 200, "flow_max_steps": 1000, "batch_cells": 32}]
 
 
 def run(case: dict, options) -> dict:
@@ -67,6 +86,26 @@ def run(case: dict, options) -> dict:
     out["flow_fit_epochs"] = int(flow.training_log_.epochs)
     out["flow_vectors"] = timed(lambda: flow.novelty(vectors), r)
     out["flow_score"] = timed(lambda: flow.score(image, [cell]), r)
+    zuko = copy.copy(flow)
+    zuko.frozen_ = None  # the same fit through zuko's log_prob, the path before issue 16
+    out["flow_vectors_zuko"] = timed(lambda: zuko.novelty(vectors), r)
+    out["flow_max_abs_diff_vs_zuko"] = float(
+        np.abs(flow.novelty(vectors) - zuko.novelty(vectors)).max()
+    )
+    batch = images[: case["batch_cells"]]
+    batch_vectors = embed_patches(seg, batch, layer, len(batch), "scoring benchmark", PATCH_GRID)
+    batch_vectors = batch_vectors.reshape(-1, batch_vectors.shape[-1])
+    out["batch_cells"] = len(batch)
+    out["flow_vectors_batched"] = timed(lambda: flow.novelty(batch_vectors), r)
+    out["flow_vectors_batched_zuko"] = timed(lambda: zuko.novelty(batch_vectors), r)
+    # A whole batch of forward passes is slow: fewer repeats.
+    out["forward_proba_batched"] = timed(lambda: seg.predict_proba(batch), options.repeats)
+    pool_vectors = embed_patches(seg, images, layer, 32, "scoring benchmark", PATCH_GRID)
+    pool_vectors = pool_vectors.reshape(-1, pool_vectors.shape[-1])
+    out["flow_levers"] = {}
+    for name, params in FLOW_LEVERS.items():
+        lever = FlowNovelty(max_steps=5, **params).fit_vectors(pool_vectors, seed=0)
+        out["flow_levers"][name] = timed(lambda e=lever: e.novelty(vectors), r)
 
     softmax = SoftmaxNovelty().fit(pool, seg, grid=grid, seed=0)
     out["softmax_score"] = timed(lambda: softmax.score(image, [cell]), r)
@@ -84,6 +123,19 @@ def run(case: dict, options) -> dict:
     embed_s, proba_s = out["forward_embed"]["median_s"], out["forward_proba"]["median_s"]
     out["flow_added_vs_forward"] = ratio(out["flow_vectors"]["median_s"], embed_s)
     out["flow_added_vs_full_forward"] = ratio(out["flow_vectors"]["median_s"], proba_s)
+    out["flow_zuko_added_vs_full_forward"] = ratio(out["flow_vectors_zuko"]["median_s"], proba_s)
+    out["flow_speedup_vs_zuko"] = ratio(
+        out["flow_vectors_zuko"]["median_s"], out["flow_vectors"]["median_s"]
+    )
+    per_cell = out["flow_vectors_batched"]["median_s"] / out["batch_cells"]
+    proba_per_cell = out["forward_proba_batched"]["median_s"] / out["batch_cells"]
+    out["flow_batched_per_cell_s"] = per_cell
+    out["flow_batched_added_vs_full_forward"] = ratio(per_cell, proba_s)
+    out["flow_batched_added_vs_batched_forward"] = ratio(per_cell, proba_per_cell)
+    zuko_per_cell = out["flow_vectors_batched_zuko"]["median_s"] / out["batch_cells"]
+    out["flow_batched_zuko_added_vs_full_forward"] = ratio(zuko_per_cell, proba_s)
+    for lever in out["flow_levers"].values():
+        lever["added_vs_full_forward"] = ratio(lever["median_s"], proba_s)
     out["knn_added_vs_full_forward"] = ratio(out["knn_vectors"]["median_s"], proba_s)
     out["flow_score_vs_forward"] = ratio(out["flow_score"]["median_s"], embed_s)
     out["knn_added_vs_forward"] = ratio(out["knn_vectors"]["median_s"], embed_s)
@@ -103,7 +155,17 @@ def summary(row: dict) -> str:
     return (
         f"forward embed ({row['layer']}) {ms('forward_embed')}, proba {ms('forward_proba')}; "
         f"flow adds {ms('flow_vectors')} ({100 * row['flow_added_vs_forward']:.1f} % of embed, "
-        f"{100 * row['flow_added_vs_full_forward']:.1f} % of proba), "
+        f"{100 * row['flow_added_vs_full_forward']:.1f} % of proba; zuko's path "
+        f"{ms('flow_vectors_zuko')}, {100 * row['flow_zuko_added_vs_full_forward']:.1f} %, "
+        f"x{row['flow_speedup_vs_zuko']:.1f}; {row['batch_cells']} cells batched "
+        f"{1e3 * row['flow_batched_per_cell_s']:.3f} ms per cell, "
+        f"{100 * row['flow_batched_added_vs_full_forward']:.1f} % of one cell's proba, "
+        f"{100 * row['flow_batched_added_vs_batched_forward']:.1f} % of batched proba; "
+        + ", ".join(
+            f"{name} {100 * lever['added_vs_full_forward']:.1f} %"
+            for name, lever in row["flow_levers"].items()
+        )
+        + "), "
         f"knn adds {ms('knn_vectors')} ({100 * row['knn_added_vs_forward']:.1f} % of embed, "
         f"{100 * row['knn_added_vs_full_forward']:.1f} % of proba), "
         f"softmax score x{row['softmax_score_vs_forward']:.2f}, "

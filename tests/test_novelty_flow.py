@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import zuko
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
@@ -13,6 +14,7 @@ from support_novelty import IdentityEmbedder, grid_for, pool_of, unseen_class_ca
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell
 from novelmap_novelty_flow.estimator import FlowNovelty, FlowParams
+from novelmap_novelty_flow.frozen import FrozenMAF
 from novelmap_novelty_flow.training import FlowConfig, mean_nll, train_flow
 from novelmap_novelty_flow.whitening import PCAWhitener
 
@@ -113,6 +115,81 @@ def test_points_far_from_the_gaussian_are_more_novel(gaussian_fit):
     mean, cov = known_gaussian(4, seed=0)
     far = mean + 6 * np.sqrt(np.diag(cov))
     assert est.novelty(far[None])[0] > np.quantile(est.novelty(test), 0.99)
+
+
+# -- frozen fast path (issue 16) ---------------------------------------------
+def correlated(n: int, dim: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal((n, dim)) @ rng.standard_normal((dim, dim))
+
+
+def zuko_log_prob(est: FlowNovelty, vectors: np.ndarray) -> np.ndarray:
+    """The reference: zuko's own log-density of the whitened vectors."""
+    with torch.inference_mode():
+        return est.flow_().log_prob(torch.from_numpy(est.whitener_.transform(vectors))).numpy()
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {},  # the defaults: 3 transforms, 2 hidden layers of 64
+        {"transforms": 1, "hidden_layers": 1, "hidden_features": 16},
+        {"transforms": 2, "hidden_layers": 3, "hidden_features": 8, "pca_dim": 3},
+    ],
+)
+def test_frozen_log_prob_matches_zuko(params):
+    x = correlated(400, 5, seed=0)
+    est = FlowNovelty(max_steps=30, **params).fit_vectors(x, seed=0)
+    assert est.frozen_ is not None
+    # In- and far out-of-distribution points (large log-scales hit zuko's soft bound).
+    query = np.r_[x[:50], 30 * correlated(20, 5, seed=1)]
+    z = torch.from_numpy(est.whitener_.transform(query))
+    with torch.inference_mode():
+        fast = est.frozen_.log_prob(z).numpy()
+    np.testing.assert_allclose(fast, zuko_log_prob(est, query), rtol=1e-5, atol=1e-5)
+
+
+def test_novelty_takes_the_frozen_path_and_agrees_with_zuko(gaussian_fit):
+    est, test, _ = gaussian_fit
+    fast = est.novelty(test)
+    assert fast.dtype == np.float32
+    np.testing.assert_allclose(fast, -zuko_log_prob(est, test), rtol=1e-5, atol=1e-5)
+    frozen, est.frozen_ = est.frozen_, None  # no frozen copy: zuko's path, same scores
+    try:
+        np.testing.assert_allclose(est.novelty(test), fast, rtol=1e-5, atol=1e-5)
+    finally:
+        est.frozen_ = frozen
+
+
+def test_frozen_scores_are_deterministic_and_do_not_depend_on_the_batch(gaussian_fit):
+    est, test, _ = gaussian_fit
+    first = est.novelty(test)
+    np.testing.assert_array_equal(est.novelty(test), first)
+    # A cell's 64 vectors scored alone or with other cells: the same up to rounding.
+    np.testing.assert_allclose(est.novelty(test[:64]), first[:64], rtol=1e-6, atol=1e-6)
+
+
+def test_frozen_weights_are_a_copy_of_the_fit():
+    est = FlowNovelty(pca_dim=3, max_steps=5).fit_vectors(correlated(100, 4, seed=0), seed=0)
+    before = est.novelty(correlated(10, 4, seed=1))
+    with torch.no_grad():
+        for p in est.flow_.parameters():
+            p.add_(1.0)
+    np.testing.assert_array_equal(est.novelty(correlated(10, 4, seed=1)), before)
+
+
+@pytest.mark.parametrize(
+    "flow",
+    [
+        lambda: zuko.flows.MAF(3, context=2),
+        lambda: zuko.flows.MAF(3, residual=True),
+        lambda: zuko.flows.NSF(3),
+    ],
+    ids=["context", "residual", "spline"],
+)
+def test_other_flows_are_not_frozen(flow):
+    # The caller keeps zuko's path for whatever the fast path does not reproduce.
+    assert FrozenMAF.from_flow(flow()) is None
 
 
 # -- training ----------------------------------------------------------------

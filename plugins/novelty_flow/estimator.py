@@ -17,7 +17,9 @@ changes no ranking, and leaving it out keeps scores comparable in scale
 across pools. :meth:`FlowNovelty.log_density` gives either space.
 
 Scoring is the segmenter's embedding plus one matrix product and one flow
-pass; no sampling, no iterations. Scores are in nats and unbounded (typically
+pass; no sampling, no iterations. The pass runs on ``frozen_``, a copy of
+the fitted weights taken once (see ``frozen``): zuko's ``log_prob`` gives
+the same scores up to float32 rounding at about three times the cost. Scores are in nats and unbounded (typically
 tens for a 32-dimensional space), unlike the kNN distances in ``[0, 2]``;
 the thresholds alpha and beta are quantiles and follow the scale, but a
 planner gain applied to the raw heatmap gradient does not.
@@ -36,6 +38,7 @@ from novelmap.embedding import check_images, embed_patches
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap_novelty_flow.frozen import FrozenMAF
 from novelmap_novelty_flow.training import FlowConfig, train_flow
 from novelmap_novelty_flow.whitening import PCAWhitener
 
@@ -153,6 +156,8 @@ class FlowNovelty(NoveltyEstimator):
         self.flow_, self.training_log_ = train_flow(
             self.whitener_.transform(train), self.whitener_.transform(val), config, seed
         )
+        # Scoring's fast path: the fitted weights, masked and transposed once (see ``frozen``).
+        self.frozen_ = FrozenMAF.from_flow(self.flow_)
         self.pool_size_ = len(x)
         return self
 
@@ -174,7 +179,9 @@ class FlowNovelty(NoveltyEstimator):
 
     def novelty(self, vectors: np.ndarray) -> np.ndarray:
         """``-log p_Z(z)`` of raw embedding vectors ``(n, D)``, float32 ``(n,)``."""
-        return (-self.log_density(vectors, space="whitened")).astype(np.float32)
+        if not hasattr(self, "flow_"):
+            raise RuntimeError("FlowNovelty.novelty called before fit")
+        return np.negative(self._whitened_log_p(vectors))
 
     def log_density(
         self, vectors: np.ndarray, space: Literal["whitened", "projected"] = "whitened"
@@ -192,9 +199,15 @@ class FlowNovelty(NoveltyEstimator):
             raise UserError(
                 f"flow log-density: space must be 'whitened' or 'projected', got {space!r}"
             )
-        z = torch.from_numpy(self.whitener_.transform(vectors))
-        with torch.inference_mode():
-            log_p = self.flow_().log_prob(z).double().numpy()
+        log_p = self._whitened_log_p(vectors).astype(np.float64)
         if space == "projected":
             log_p = log_p + self.whitener_.log_det_jacobian
         return log_p
+
+    def _whitened_log_p(self, vectors: np.ndarray) -> np.ndarray:
+        """``log p_Z(z)`` float32 ``(n,)``: the frozen fast path, else zuko's own."""
+        z = torch.from_numpy(self.whitener_.transform(vectors))
+        frozen = getattr(self, "frozen_", None)
+        with torch.inference_mode():
+            log_p = self.flow_().log_prob(z) if frozen is None else frozen.log_prob(z)
+        return log_p.numpy()
