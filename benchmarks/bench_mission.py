@@ -34,9 +34,24 @@ def cases(options) -> list[dict]:
                     "segmenter.params.max_steps=2",
                     "segmenter.params.epochs=1",
                 ],
+                "grid": "4x4",
             }
         ]
-    return [{"missions": 2, "overrides": []}]
+    return [grid_case(text) for text in options.mission_grids.split(",") if text.strip()]
+
+
+def grid_case(text: str) -> dict:
+    """A 2-mission case on a synthetic world of ``COLSxROWS`` cells of 128 px."""
+    cols, rows = (int(v) for v in text.strip().lower().split("x"))
+    overrides = (
+        []
+        if (cols, rows) == (24, 24)
+        else [
+            f"world.params.height={rows * 128}",
+            f"world.params.width={cols * 128}",
+        ]
+    )
+    return {"missions": 2, "overrides": overrides, "grid": f"{cols}x{rows}"}
 
 
 def run_config(missions: int, overrides: list[str], threads: int) -> tuple[list[dict], float]:
@@ -48,10 +63,11 @@ def run_config(missions: int, overrides: list[str], threads: int) -> tuple[list[
         return result.records, time.perf_counter() - t0
 
 
-def phase_table(records: list[dict]) -> list[dict]:
+def phase_table(records: list[dict], cells: int) -> list[dict]:
     return [
         {
             "mission": r["mission"],
+            "cells": cells,
             "planner": r["planner"],
             "labelled_images": r["labelled_images"],
             "miou": r["miou"],
@@ -63,13 +79,23 @@ def phase_table(records: list[dict]) -> list[dict]:
 
 def run(case: dict, options) -> dict:
     records, wall = run_config(case["missions"], case["overrides"], options.threads)
-    table = phase_table(records)
+    cols, rows = (int(v) for v in case.get("grid", "24x24").split("x"))
+    table = phase_table(records, cols * rows)
     phases_total = sum(row[f"{p}_s"] for row in table for p in PHASES)
     base = table[-1]["train_s"]
     for row in table:
         row["cycle_s"] = sum(row[f"{p}_s"] for p in PHASES)
         row["cycle_vs_train"] = ratio(row["cycle_s"], base)
-    return {"missions": table, "run_wall_s": wall, "setup_s": wall - phases_total}
+    for row in table:
+        # The issue's measure: how much of a cycle the whole-map evaluation takes.
+        row["evaluate_share"] = ratio(row["evaluate_s"], row["cycle_s"])
+        row["evaluate_per_cell_ms"] = 1000 * row["evaluate_s"] / row["cells"]
+    return {
+        "grid": case.get("grid", "24x24"),
+        "missions": table,
+        "run_wall_s": wall,
+        "setup_s": wall - phases_total,
+    }
 
 
 def summary(row: dict) -> str:
@@ -78,7 +104,11 @@ def summary(row: dict) -> str:
     parts = [
         f"m{m['mission']} ({m['planner']}, {m['labelled_images']} cells): "
         + ", ".join(f"{p} {m[f'{p}_s']:.1f}s" for p in PHASES)
-        + f", mIoU {m['miou']:.3f}"
+        + f", mIoU {m['miou']:.3f}, evaluate {m['evaluate_share']:.0%} of the cycle"
         for m in row["missions"]
     ]
-    return "; ".join(parts) + f"; setup {row['setup_s']:.1f}s, peak {row['peak_rss_mb']:.0f} MiB"
+    return (
+        f"{row['grid']}: "
+        + "; ".join(parts)
+        + f"; setup {row['setup_s']:.1f}s, peak {row['peak_rss_mb']:.0f} MiB"
+    )

@@ -46,6 +46,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--scale-bands", default="6", help="comma-separated band counts of the scale run (4, 6)"
     )
     p.add_argument(
+        "--mission-grids",
+        default="24x24",
+        help="comma-separated COLSxROWS synthetic worlds of the mission benchmark (e.g. 24x24,50x34)",
+    )
+    p.add_argument(
         "--knn-max-pool", type=int, default=1_000_000, help="largest kNN pool benchmarked"
     )
     p.add_argument(
