@@ -1,60 +1,39 @@
-"""Properties every planner keeps over random grids, fields, budgets and starts."""
+"""Properties every planner keeps over random grids, fields, budgets and starts.
+
+The generic rules (grid, moves, energy, home, determinism, state, memory) are
+also the conformance kit's planner checks (``novelmap.testing``); here they
+run on larger missions, with the properties only some built-ins promise.
+"""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
-from hypothesis import strategies as st
 from support_planners import (
     PLANNERS,
-    blob_field,
     check_path,
     fly,
-    random_field,
+    make_observe,
+    make_spec,
+    missions,
     revisits_with_fresh_neighbour,
 )
 
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell, MissionSpec, Observation
+from novelmap.testing.flights import record_flight
 
 #: Planners that count the cells earlier missions annotated as visited (ipp's
 #: ``memory_annotated``, on by default): "something new" leaves those out.
 READS_ANNOTATED = {"ipp"}
-
-
-@st.composite
-def missions(draw):
-    rows, cols = draw(st.integers(1, 12)), draw(st.integers(1, 12))
-    start = (draw(st.integers(0, rows - 1)), draw(st.integers(0, cols - 1)))
-    energy = draw(st.integers(0, 60))
-    seed = draw(st.integers(0, 2**16))
-    kind = draw(st.sampled_from(["noise", "blob", "flat"]))
-    if kind == "noise":
-        field = random_field((rows, cols), seed)
-    elif kind == "blob":
-        centre = (draw(st.floats(0, rows - 1)), draw(st.floats(0, cols - 1)))
-        field = blob_field(
-            (rows, cols), centre, sigma=draw(st.floats(0.5, 4.0)), noise=0.05, seed=seed
-        )
-    else:  # every cell equally novel: alpha == beta, every choice a tie
-        field = np.full((rows * 8, cols * 8), 0.3)
-    # What earlier missions annotated: nothing known (no memory), or a random mask.
-    memory = draw(st.sampled_from(["none", "empty", "mask", "strip"]))
-    annotated = None if memory == "none" else np.zeros((rows, cols), dtype=bool)
-    if memory == "mask":
-        annotated = np.random.default_rng(seed + 1).random((rows, cols)) < draw(
-            st.floats(0.05, 0.95)
-        )
-    elif memory == "strip":  # an earlier strip through home
-        r0 = draw(st.integers(max(0, start[0] - 3), start[0]))
-        annotated[r0 : r0 + draw(st.integers(1, 4)), :] = True
-    return (rows, cols), start, energy, field, seed, annotated
+#: Larger grids and energies than the conformance kit's own checks draw
+#: (tests/test_conformance.py runs those on every built-in planner).
+MISSIONS = missions(max_side=12, max_energy=60)
 
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))
 @settings(max_examples=40, deadline=None)
-@given(mission=missions())
+@given(mission=MISSIONS)
 def test_every_planner_keeps_the_rules_and_is_deterministic(name, mission):
     grid_shape, start, energy, field, seed, annotated = mission
     path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed, annotated)
@@ -64,7 +43,7 @@ def test_every_planner_keeps_the_rules_and_is_deterministic(name, mission):
 
 @pytest.mark.parametrize("name", ["ipp", "random_walk"])
 @settings(max_examples=40, deadline=None)
-@given(mission=missions())
+@given(mission=MISSIONS)
 def test_no_revisit_while_an_unvisited_neighbour_is_affordable(name, mission):
     grid_shape, start, energy, field, seed, annotated = mission
     path = fly(PLANNERS[name](), grid_shape, start, energy, field, seed, annotated)
@@ -74,7 +53,7 @@ def test_no_revisit_while_an_unvisited_neighbour_is_affordable(name, mission):
 
 @pytest.mark.parametrize("name", ["ipp", "random_walk", "oracle"])
 @settings(max_examples=25, deadline=None)
-@given(mission=missions())
+@given(mission=MISSIONS)
 def test_exploring_planners_use_their_energy_while_there_is_something_new(name, mission):
     # They land with moves to spare only when no unflown cell is within out-and-back reach.
     grid_shape, start, energy, field, seed, annotated = mission
@@ -113,3 +92,16 @@ def test_bad_missions_are_user_errors(name):
 def test_step_before_reset_is_a_programming_error(name):
     with pytest.raises(RuntimeError, match="call reset"):
         PLANNERS[name]().step(Observation(cell=Cell(0, 0), energy_left=3))
+
+
+@pytest.mark.parametrize("name", sorted(PLANNERS))
+@settings(max_examples=15, deadline=None)
+@given(mission=MISSIONS)
+def test_the_kits_unenforced_flight_is_the_hosts_flight(name, mission):
+    # The kit checks each rule on record_flight; for a planner that keeps the rules it
+    # must fly exactly what fly_mission flies, or the kit would check another flight.
+    grid_shape, start, energy, field, seed, annotated = mission
+    spec = make_spec(grid_shape, start, energy, field, seed, annotated=annotated)
+    trace = record_flight(PLANNERS[name](), spec, make_observe(field))
+    assert trace.stopped is None
+    assert trace.path == fly(PLANNERS[name](), grid_shape, start, energy, field, seed, annotated)
