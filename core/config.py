@@ -360,8 +360,29 @@ def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
     return config
 
 
+def validate_model(
+    model: type[BaseModel],
+    data: Any,
+    prefix: tuple[str, ...] = (),
+    *,
+    unknown: str | None = None,
+) -> Any:
+    """``model`` validated from ``data`` exactly as the config validates plugin params
+    (booleans and NaN refused where numbers go); a ``UserError`` with one
+    ``prefix.key: what is wrong`` line per problem. ``unknown`` names an unknown
+    key in the message (default: "parameter" under a ``params`` prefix, else "key")."""
+    instance, lines = _validate(model, data, prefix, unknown=unknown)
+    if lines:
+        raise UserError(*lines)
+    return instance
+
+
 def _validate(
-    model: type[BaseModel], data: Any, prefix: tuple[str, ...] = ()
+    model: type[BaseModel],
+    data: Any,
+    prefix: tuple[str, ...] = (),
+    *,
+    unknown: str | None = None,
 ) -> tuple[Any, list[str]]:
     """``(instance, [])`` or ``(None, lines)``: pydantic's errors plus the refused booleans."""
     lines = [f"{_path(prefix + loc)}: {msg}" for loc, msg in _boolean_problems(model, data)]
@@ -370,7 +391,7 @@ def _validate(
     except ValidationError as exc:
         instance = None
         taken = [line.split(": ", 1)[0] for line in lines]
-        for line in format_errors(exc, model, prefix=prefix):
+        for line in format_errors(exc, model, prefix=prefix, unknown=unknown):
             head = line.split(": ", 1)[0]
             # A refused boolean was coerced by pydantic, and whatever it then found
             # wrong at that place (or in the field around it) is the same problem.
@@ -566,7 +587,11 @@ def _expected(err_type: str) -> str | None:
 
 
 def format_errors(
-    exc: ValidationError, model: type[BaseModel], prefix: tuple[str, ...] = ()
+    exc: ValidationError,
+    model: type[BaseModel],
+    prefix: tuple[str, ...] = (),
+    *,
+    unknown: str | None = None,
 ) -> list[str]:
     """Turn pydantic's errors into ``path.to.key: what is wrong`` lines.
 
@@ -582,7 +607,7 @@ def format_errors(
         given = show(err.get("input"))
         owner, info = _field_at(model, loc)
         if kind == "extra_forbidden":
-            what = "parameter" if "params" in prefix else "key"
+            what = unknown or ("parameter" if "params" in prefix else "key")
             known = list(owner.model_fields) if owner else []
             hint = difflib.get_close_matches(cut(str(loc[-1])), known, n=1)
             msg = f"unknown {what}"

@@ -16,6 +16,7 @@ from pydantic import BaseModel
 from novelmap import hookspecs
 from novelmap.errors import UserError
 from novelmap.interfaces import KINDS
+from novelmap.params import Configurable, NoParams
 
 ENTRY_POINT_GROUP = "novelmap"
 #: Set to a non-empty value to load only novelmap's own built-in plugins.
@@ -28,10 +29,6 @@ _HOOKS = {
     "novelty": "novelmap_register_novelty",
     "planner": "novelmap_register_planners",
 }
-
-
-class NoParams(BaseModel, extra="forbid"):
-    """For plugins without parameters."""
 
 
 @dataclass(frozen=True)
@@ -72,12 +69,20 @@ class Registry:
         def register(
             name: str,
             factory: Callable[..., Any],
-            params: type[BaseModel] = NoParams,
+            params: type[BaseModel] | None = None,
             description: str = "",
         ) -> None:
             if name in self._specs[kind]:
                 prev = self._specs[kind][name].distribution
                 raise RuntimeError(f"{kind} plugin {name!r} registered twice ({prev} and {dist})")
+            declared = _declared_params(factory)
+            if params is None:
+                params = declared or NoParams
+            elif declared is not None and params is not declared:
+                raise RuntimeError(
+                    f"{kind} plugin {name!r}: registered with params {params.__name__}, but "
+                    f"{factory.__name__}.Params is {declared.__name__}; leave params out"
+                )
             if params.model_config.get("extra") != "forbid":
                 raise RuntimeError(
                     f"{kind} plugin {name!r}: its params model must forbid extra keys"
@@ -109,6 +114,13 @@ class Registry:
 
     def build(self, kind: str, name: str, params: BaseModel | dict | None = None) -> Any:
         return self.get(kind, name).build(params)
+
+
+def _declared_params(factory: Callable[..., Any]) -> type[BaseModel] | None:
+    """``factory.Params`` for a ``Configurable`` class, else ``None``."""
+    if isinstance(factory, type) and issubclass(factory, Configurable):
+        return factory.Params
+    return None
 
 
 def make_plugin_manager(

@@ -285,16 +285,31 @@ def test_estimator_errors_say_what_went_wrong():
         est.distance(np.zeros((4, 5)))
 
 
-def test_params_match_the_constructor_and_forbid_unknown_keys():
-    signature = inspect.signature(MahalanobisNovelty.__init__).parameters
+def test_params_are_the_constructor_and_forbid_unknown_keys():
+    assert MahalanobisNovelty.Params is MahalanobisParams  # declared once
+    signature = inspect.signature(MahalanobisNovelty).parameters
+    assert list(signature) == list(MahalanobisParams.model_fields)
     for name, field in MahalanobisParams.model_fields.items():
+        assert signature[name].kind is inspect.Parameter.KEYWORD_ONLY, name
         assert signature[name].default == field.default, name
         assert field.description, name
-    assert set(signature) - {"self"} == set(MahalanobisParams.model_fields)
+    assert MahalanobisNovelty().get_params() == MahalanobisParams().model_dump()
     with pytest.raises(ValidationError, match="shrinkge"):
         MahalanobisParams(shrinkge=0.1)
     with pytest.raises(ValidationError, match="less than or equal to 1"):
         MahalanobisParams(shrinkage=1.5)
+    # Built directly in Python, the estimator is checked as a config's params are.
+    with pytest.raises(UserError) as err:
+        MahalanobisNovelty(shrinkge=0.1)
+    assert (
+        str(err.value)
+        == "MahalanobisNovelty.shrinkge: unknown parameter; did you mean 'shrinkage'?"
+    )
+    with pytest.raises(UserError) as err:
+        MahalanobisNovelty(shrinkage=1.5)
+    assert str(err.value) == (
+        "MahalanobisNovelty.shrinkage: expected a number >= 0 and <= 1, got 1.5"
+    )
 
 
 # -- installed as a third-party distribution ---------------------------------------

@@ -321,9 +321,14 @@ def test_params_check_the_file_and_the_width(files, tmp_path):
         FCNParams(pretrained=str(tmp_path), width=1.0)
     with pytest.raises(ValidationError, match=r"need width 1\.0 .* got width 0\.125"):
         FCNParams(pretrained=path)
+    with pytest.raises(UserError) as info:  # built in Python: checked as the config checks it
+        FCNSegmenter(pretrained=path)
+    assert one_line(info).startswith("FCNSegmenter: pretrained weights need width 1.0")
+    seg = FCNSegmenter(pretrained=path, width=1.0)
+    seg.width = 0.125  # set behind the parameter check's back: fit still refuses it
     images, labels = textured_cells(1, 32, np.random.default_rng(0))
     with pytest.raises(UserError) as info:
-        FCNSegmenter(pretrained=path).fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
+        seg.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
     assert "need width 1.0" in one_line(info)
 
 
@@ -339,9 +344,13 @@ def test_freeze_settings():
             freeze_boundary(bad)
         with pytest.raises(ValidationError, match="up_to:LAYER"):
             FCNParams(freeze=bad)
+    with pytest.raises(UserError, match=r"^FCNSegmenter\.freeze: expected 'none', 'encoder'"):
+        FCNSegmenter(freeze="all")
+    seg = FCNSegmenter()
+    seg.freeze = "all"  # set behind the parameter check's back: fit still refuses it
     images, labels = textured_cells(1, 32, np.random.default_rng(0))
     with pytest.raises(UserError, match="freeze: expected"):
-        FCNSegmenter(freeze="all").fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
+        seg.fit(images, labels, n_classes=2, ignore_index=IGNORE, seed=0)
 
 
 SMALL = {"width": 0.125, "epochs": 3, "batch_size": 2, "dropout": 0.2}

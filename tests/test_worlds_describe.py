@@ -112,13 +112,11 @@ def test_synthetic_describe_paints_nothing(monkeypatch):
 
 
 def test_synthetic_bad_params_are_one_line_each():
-    world = SyntheticWorld(height=10, bands=5)  # built in Python: no config checked them
-    for call in (world.describe, world.load):
-        with pytest.raises(UserError) as err:
-            call()
-        height, bands = err.value.lines  # worded by novelmap.config.format_errors
-        assert height.startswith("synthetic.height: ") and height.endswith("got 10")
-        assert bands.startswith("synthetic.bands: ") and bands.endswith("got 5")
+    with pytest.raises(UserError) as err:
+        SyntheticWorld(height=10, bands=5)  # built in Python: checked as the config checks them
+    height, bands = err.value.lines  # worded by novelmap.config.format_errors
+    assert height == "SyntheticWorld.height: expected an integer >= 64 and <= 16384, got 10"
+    assert bands == "SyntheticWorld.bands: expected 3 or 4, got 5"
 
 
 def test_synthetic_load_uses_the_checked_params():
@@ -584,14 +582,25 @@ def test_rit18_header_checks(tmp_path):
 
 
 def test_rit18_params_checked_without_the_config(mats):
-    cases = [
-        ({"bands": [7]}, "rit18: bands [7] do not exist; RIT-18 has spectral bands 1..6"),
-        ({"bands": [1, 1]}, "rit18: bands [1, 1] repeat a band"),
-        ({"survey": "test"}, "rit18: survey must be 'train' or 'val', got 'test'"),
+    # Built in Python, the world checks its parameters as the config does ...
+    refused = [
+        (
+            {"bands": [7]},
+            "Rit18World.bands: bands [7] do not exist; RIT-18 has spectral bands 1..6",
+        ),
+        ({"bands": [1, 1]}, "Rit18World.bands: bands [1, 1] repeat a band"),
+        ({"survey": "test"}, "Rit18World.survey: expected 'train' or 'val', got 'test'"),
         (
             {"normalise": "fixed", "max_value": 0.0},
-            "rit18: normalise 'fixed' needs max_value > 0, got 0.0",
+            "Rit18World.max_value: expected a number > 0.0, got 0.0",
         ),
+    ]
+    for params, expected in refused:
+        with pytest.raises(UserError) as err:
+            Rit18World(path=str(mats[0]), **params)
+        assert one_line(err) == expected
+    # ... and what only the world knows is refused by describe and load.
+    cases = [
         (
             {"merge": "paper5"},
             "rit18: unknown merge preset 'paper5'; expected one of paper4, six, none or a table",

@@ -38,6 +38,7 @@ from novelmap.embedding import check_images, embed_patches
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap.params import Configurable
 from novelmap_novelty_flow.frozen import FrozenMAF
 from novelmap_novelty_flow.training import FlowConfig, train_flow
 from novelmap_novelty_flow.whitening import PCAWhitener
@@ -81,38 +82,10 @@ class FlowParams(BaseModel):
     embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
 
 
-class FlowNovelty(NoveltyEstimator):
+class FlowNovelty(Configurable, NoveltyEstimator):
     """Negative log-density of a MAF on PCA-whitened embeddings (see module docstring)."""
 
-    def __init__(
-        self,
-        layer: str | None = None,
-        patch_grid: int | None = 8,
-        pca_dim: int | None = 32,
-        transforms: int = 3,
-        hidden_features: int = 64,
-        hidden_layers: int = 2,
-        learning_rate: float = 3e-3,
-        train_batch_size: int = 512,
-        max_steps: int = 1000,
-        patience: int = 5,
-        val_fraction: float = 0.1,
-        max_pool: int | None = None,
-        embed_batch_size: int = 32,
-    ) -> None:
-        self.layer = layer
-        self.patch_grid = patch_grid
-        self.pca_dim = pca_dim
-        self.transforms = transforms
-        self.hidden_features = hidden_features
-        self.hidden_layers = hidden_layers
-        self.learning_rate = learning_rate
-        self.train_batch_size = train_batch_size
-        self.max_steps = max_steps
-        self.patience = patience
-        self.val_fraction = val_fraction
-        self.max_pool = max_pool
-        self.embed_batch_size = embed_batch_size
+    Params = FlowParams
 
     # -- fitting -------------------------------------------------------------
     def fit(

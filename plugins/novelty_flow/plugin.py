@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from novelmap import hookimpl
-from novelmap_novelty_flow.estimator import FlowNovelty, FlowParams
+from novelmap_novelty_flow.estimator import FlowNovelty
 
 
 @hookimpl
@@ -11,6 +11,5 @@ def novelmap_register_novelty(register) -> None:
     register(
         "flow",
         FlowNovelty,
-        params=FlowParams,
         description="negative log-density of a masked autoregressive flow on PCA-whitened embeddings",
     )

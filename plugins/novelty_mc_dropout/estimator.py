@@ -41,6 +41,7 @@ from novelmap.embedding import check_images, pool_patch_grid
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap.params import Configurable
 
 Measure = Literal["entropy", "mutual_information"]
 #: Seeds handed to the segmenter are reduced to this range (torch's generator seeds).
@@ -96,20 +97,10 @@ def pixel_novelty(
     return np.clip(value / np.log(n_classes), 0.0, 1.0)
 
 
-class MCDropoutNovelty(NoveltyEstimator):
+class MCDropoutNovelty(Configurable, NoveltyEstimator):
     """Predictive entropy or BALD mutual information over MC-dropout passes, per patch."""
 
-    def __init__(
-        self,
-        samples: int = 50,
-        measure: str = "mutual_information",
-        patch_grid: int | None = 8,
-        batch_size: int = 8,
-    ) -> None:
-        self.samples = samples
-        self.measure = measure
-        self.patch_grid = patch_grid
-        self.batch_size = batch_size
+    Params = MCDropoutParams
 
     def fit(
         self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int

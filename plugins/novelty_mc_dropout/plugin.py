@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from novelmap import hookimpl
-from novelmap_novelty_mc_dropout.estimator import MCDropoutNovelty, MCDropoutParams
+from novelmap_novelty_mc_dropout.estimator import MCDropoutNovelty
 
 
 @hookimpl
@@ -11,7 +11,6 @@ def novelmap_register_novelty(register) -> None:
     register(
         "mc_dropout",
         MCDropoutNovelty,
-        params=MCDropoutParams,
         description="Monte-Carlo dropout: BALD mutual information (or predictive entropy) "
         "over the segmenter's stochastic passes",
     )

@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap.params import Configurable
 from novelmap_novelty_random.field import random_field
 
 
@@ -39,13 +40,10 @@ class RandomParams(BaseModel):
     patch_grid: int = Field(8, ge=1, description="heatmap of patch_grid x patch_grid per cell")
 
 
-class RandomNovelty(NoveltyEstimator):
+class RandomNovelty(Configurable, NoveltyEstimator):
     """A fixed smooth random field over the map, independent of the images."""
 
-    def __init__(self, seed: int = 0, length_scale: float = 2.0, patch_grid: int = 8) -> None:
-        self.seed = seed
-        self.length_scale = length_scale
-        self.patch_grid = patch_grid
+    Params = RandomParams
 
     def fit(
         self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int

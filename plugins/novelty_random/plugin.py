@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from novelmap import hookimpl
-from novelmap_novelty_random.estimator import RandomNovelty, RandomParams
+from novelmap_novelty_random.estimator import RandomNovelty
 
 
 @hookimpl
@@ -11,6 +11,5 @@ def novelmap_register_novelty(register) -> None:
     register(
         "random",
         RandomNovelty,
-        params=RandomParams,
         description="control: a fixed smooth random field over the map, blind to the images",
     )

@@ -28,6 +28,7 @@ from novelmap.embedding import check_images, pool_patch_grid
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap.params import Configurable
 
 Measure = Literal["max_softmax", "entropy"]
 
@@ -68,15 +69,10 @@ def pool_patches(pixels: np.ndarray, patch_grid: int | None) -> np.ndarray:
     return pool_patch_grid(pixels[..., None], patch_grid)[..., 0]
 
 
-class SoftmaxNovelty(NoveltyEstimator):
+class SoftmaxNovelty(Configurable, NoveltyEstimator):
     """One minus the maximum softmax probability, or normalised entropy, per patch."""
 
-    def __init__(
-        self, measure: str = "max_softmax", patch_grid: int | None = 8, batch_size: int = 32
-    ) -> None:
-        self.measure = measure
-        self.patch_grid = patch_grid
-        self.batch_size = batch_size
+    Params = SoftmaxParams
 
     def fit(
         self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int

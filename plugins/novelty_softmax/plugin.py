@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from novelmap import hookimpl
-from novelmap_novelty_softmax.estimator import SoftmaxNovelty, SoftmaxParams
+from novelmap_novelty_softmax.estimator import SoftmaxNovelty
 
 
 @hookimpl
@@ -11,6 +11,5 @@ def novelmap_register_novelty(register) -> None:
     register(
         "softmax",
         SoftmaxNovelty,
-        params=SoftmaxParams,
         description="1 - maximum softmax probability (or normalised entropy) of the segmenter",
     )

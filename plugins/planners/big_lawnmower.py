@@ -22,9 +22,10 @@ from pydantic import BaseModel, ConfigDict, Field
 from novelmap.errors import UserError
 from novelmap.grid import manhattan
 from novelmap.interfaces import Cell, MissionSpec, Observation
+from novelmap.params import Configurable
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import can_afford, step_towards
-from novelmap_planners.sweeps import CORNERS, Axis, Rectangle, boustrophedon
+from novelmap_planners.sweeps import CORNERS, Rectangle, boustrophedon
 
 
 def nearest_corner(rect: Rectangle, cell: tuple[int, int]) -> str:
@@ -45,7 +46,7 @@ class BigLawnmowerParams(BaseModel):
     )
 
 
-class BigLawnmowerPlanner(GridPlanner):
+class BigLawnmowerPlanner(Configurable, GridPlanner):
     """Covers the whole site line by line over as many missions as it takes.
 
     State kept across missions: ``sweep_`` (the cell order), ``sweep_shape_``
@@ -58,14 +59,7 @@ class BigLawnmowerPlanner(GridPlanner):
     name = "big_lawnmower"
     requires_novelty = False
 
-    def __init__(
-        self,
-        *,
-        axis: Axis = "rows",
-        corner: Literal["nearest", "nw", "ne", "se", "sw"] = "nearest",
-    ) -> None:
-        self.axis = axis
-        self.corner = corner
+    Params = BigLawnmowerParams
 
     def _begin(self, spec: MissionSpec) -> None:
         if getattr(self, "sweep_shape_", None) != self.grid_.shape:

@@ -107,6 +107,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from novelmap.errors import UserError
 from novelmap.grid import manhattan
 from novelmap.interfaces import DIRECTIONS, Cell, MissionMemory, MissionSpec, Observation
+from novelmap.params import Configurable
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import (
     affordable_neighbours,
@@ -331,7 +332,7 @@ class IPPParams(BaseModel):
     )
 
 
-class IPPPlanner(GridPlanner):
+class IPPPlanner(Configurable, GridPlanner):
     """Potential-field planner drawn towards novel cells; see the module docstring.
 
     Fitted per mission: ``novelty_`` (every cell's D in threshold units),
@@ -347,30 +348,7 @@ class IPPPlanner(GridPlanner):
     name = "ipp"
     requires_novelty = True
 
-    def __init__(
-        self,
-        *,
-        initial_novelty: float = 0.5,
-        visited_penalty: float = 1.0,
-        border_penalty: float = 0.5,
-        border_width: int = 2,
-        gradient_gain: float = 1.0,
-        forward_penalty: float = 1.0,
-        memory_annotated: bool = True,
-        memory_prior: bool = True,
-        memory_decay: float = 0.5,
-        memory_travel_cost: float = 0.1,
-    ) -> None:
-        self.initial_novelty = initial_novelty
-        self.visited_penalty = visited_penalty
-        self.border_penalty = border_penalty
-        self.border_width = border_width
-        self.gradient_gain = gradient_gain
-        self.forward_penalty = forward_penalty
-        self.memory_annotated = memory_annotated
-        self.memory_prior = memory_prior
-        self.memory_decay = memory_decay
-        self.memory_travel_cost = memory_travel_cost
+    Params = IPPParams
 
     def _begin(self, spec: MissionSpec) -> None:
         if spec.thresholds is None:

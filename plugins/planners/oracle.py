@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict
 
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell, MissionSpec, Observation
+from novelmap.params import Configurable
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import reachable_mask
 
@@ -93,7 +94,7 @@ class OracleParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-class OraclePlanner(GridPlanner):
+class OraclePlanner(Configurable, GridPlanner):
     """Greedy novelty collector with perfect knowledge of the map.
 
     Fitted per mission: ``values_`` (what each cell is worth, see the module
@@ -103,6 +104,8 @@ class OraclePlanner(GridPlanner):
     name = "oracle"
     requires_novelty = True
     uses_map_novelty = True
+
+    Params = OracleParams
 
     def _begin(self, spec: MissionSpec) -> None:
         if spec.cell_novelty is None:

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from novelmap import hookimpl
-from novelmap_planners.big_lawnmower import BigLawnmowerParams, BigLawnmowerPlanner
-from novelmap_planners.ipp import IPPParams, IPPPlanner
-from novelmap_planners.oracle import OracleParams, OraclePlanner
-from novelmap_planners.random_walk import RandomWalkParams, RandomWalkPlanner
-from novelmap_planners.small_lawnmower import SmallLawnmowerParams, SmallLawnmowerPlanner
+from novelmap_planners.big_lawnmower import BigLawnmowerPlanner
+from novelmap_planners.ipp import IPPPlanner
+from novelmap_planners.oracle import OraclePlanner
+from novelmap_planners.random_walk import RandomWalkPlanner
+from novelmap_planners.small_lawnmower import SmallLawnmowerPlanner
 
 
 @hookimpl
@@ -15,30 +15,25 @@ def novelmap_register_planners(register) -> None:
     register(
         "ipp",
         IPPPlanner,
-        params=IPPParams,
         description="potential-field planner drawn towards novel cells (Algorithm 1)",
     )
     register(
         "big_lawnmower",
         BigLawnmowerPlanner,
-        params=BigLawnmowerParams,
         description="one boustrophedon over the whole site, continued mission after mission",
     )
     register(
         "small_lawnmower",
         SmallLawnmowerPlanner,
-        params=SmallLawnmowerParams,
         description="sweeps the largest rectangle around home that the energy allows",
     )
     register(
         "random_walk",
         RandomWalkPlanner,
-        params=RandomWalkParams,
         description="uniformly random moves to unvisited neighbours",
     )
     register(
         "oracle",
         OraclePlanner,
-        params=OracleParams,
         description="greedy novelty collector that knows every cell's novelty (the ceiling)",
     )

@@ -14,6 +14,7 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict
 
 from novelmap.interfaces import Cell, MissionSpec, Observation
+from novelmap.params import Configurable
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import affordable_neighbours, route_to_nearest_unvisited
 
@@ -24,11 +25,13 @@ class RandomWalkParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-class RandomWalkPlanner(GridPlanner):
+class RandomWalkPlanner(Configurable, GridPlanner):
     """Random exploration under the same energy rules as every planner here."""
 
     name = "random_walk"
     requires_novelty = False
+
+    Params = RandomWalkParams
 
     def _begin(self, spec: MissionSpec) -> None:
         self.rng_ = spec.rng

@@ -37,6 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap.grid import straight_path
 from novelmap.interfaces import Cell, MissionSpec, Observation
+from novelmap.params import Configurable
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.sweeps import CORNERS, Axis, Rectangle, boustrophedon, sweep_ends
 
@@ -239,7 +240,7 @@ class SmallLawnmowerParams(BaseModel):
     )
 
 
-class SmallLawnmowerPlanner(GridPlanner):
+class SmallLawnmowerPlanner(Configurable, GridPlanner):
     """Sweeps the largest rectangle around home that fits the energy, then lands.
 
     Fitted per mission: ``plan_`` (the ``SweepPlan``), ``tour_`` (its cells)
@@ -249,11 +250,7 @@ class SmallLawnmowerPlanner(GridPlanner):
     name = "small_lawnmower"
     requires_novelty = False
 
-    def __init__(
-        self, *, axis: Literal["auto", "rows", "cols"] = "auto", avoid_annotated: bool = True
-    ) -> None:
-        self.axis = axis
-        self.avoid_annotated = avoid_annotated
+    Params = SmallLawnmowerParams
 
     def _begin(self, spec: MissionSpec) -> None:
         memory = spec.memory if self.avoid_annotated else None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from novelmap import hookimpl
-from novelmap_segmenter_fcn.params import FCNParams
 from novelmap_segmenter_fcn.segmenter import FCNSegmenter
 
 
@@ -12,6 +11,5 @@ def novelmap_register_segmenters(register) -> None:
     register(
         "fcn",
         FCNSegmenter,
-        params=FCNParams,
         description="FCN-8s with a VGG-16-style encoder (width-scaled), trained from scratch",
     )

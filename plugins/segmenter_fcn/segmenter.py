@@ -66,6 +66,7 @@ from pydantic import ValidationError
 from novelmap.device import resolve_device
 from novelmap.errors import UserError
 from novelmap.interfaces import EpochCallback, Segmenter
+from novelmap.params import Configurable
 from novelmap_segmenter_fcn.frozen import FrozenFeatures, input_key, weights_fingerprint
 from novelmap_segmenter_fcn.network import (
     LAYER_NAMES,
@@ -100,8 +101,9 @@ CHECKPOINT_VERSION = 1
 ARCHITECTURE_PARAMS = ("width", "batch_norm", "dropout", "upsampling")
 
 
-class FCNSegmenter(Segmenter):
-    """FCN-8s segmenter with a VGG-16-style encoder; parameters as in ``FCNParams``.
+class FCNSegmenter(Configurable, Segmenter):
+    """FCN-8s segmenter with a VGG-16-style encoder; parameters as in ``FCNParams``
+    (``FCNSegmenter.Params``), keyword-only and validated at construction.
 
     Fitted attributes: ``network_`` (the ``FCN8s``), ``in_channels_``,
     ``n_classes_``, ``ignore_index_``, ``band_mean_`` and ``band_std_``
@@ -114,72 +116,13 @@ class FCNSegmenter(Segmenter):
 
     default_layer = "conv1_2"
 
-    def __init__(
-        self,
-        *,
-        width: float = 0.125,
-        batch_norm: bool = True,
-        dropout: float = 0.1,
-        upsampling: str = "learned",
-        embedding_layer: str = "conv1_2",
-        optimizer: str = "adam",
-        lr: float = 1e-3,
-        momentum: float = 0.9,
-        weight_decay: float = 1e-4,
-        epochs: int = 20,
-        max_steps: int | None = None,
-        batch_size: int = 8,
-        augment: bool = True,
-        class_weights: str = "none",
-        val_fraction: float = 0.1,
-        patience: int = 5,
-        warm_start: bool = True,
-        warm_start_epochs: int | None = 8,
-        pretrained: str | None = None,
-        freeze: str = "none",
-        feature_cache_mb: int = 1024,
-        threads: int | None = None,
-        device: str = "auto",
-        predict_batch_size: int = 32,
-    ) -> None:
-        self.width = width
-        self.batch_norm = batch_norm
-        self.dropout = dropout
-        self.upsampling = upsampling
-        self.embedding_layer = embedding_layer
-        self.optimizer = optimizer
-        self.lr = lr
-        self.momentum = momentum
-        self.weight_decay = weight_decay
-        self.epochs = epochs
-        self.max_steps = max_steps
-        self.batch_size = batch_size
-        self.augment = augment
-        self.class_weights = class_weights
-        self.val_fraction = val_fraction
-        self.patience = patience
-        self.warm_start = warm_start
-        self.warm_start_epochs = warm_start_epochs
-        self.pretrained = pretrained
-        self.freeze = freeze
-        self.feature_cache_mb = feature_cache_mb
-        self.threads = threads
-        self.device = device
-        self.predict_batch_size = predict_batch_size
+    Params = FCNParams
+
+    def _after_init(self) -> None:
         # The interface's name for the layer embed() uses by default.
-        self.default_layer = embedding_layer
+        self.default_layer = self.embedding_layer
         # An explicit device this machine lacks is refused when the plugin is built.
-        resolve_device(device, "fcn segmenter")
-
-    # -- parameters ---------------------------------------------------------
-    def get_params(self) -> dict:
-        """The constructor parameters, as ``FCNParams`` names them."""
-        return {name: getattr(self, name) for name in FCNParams.model_fields}
-
-    def __repr__(self) -> str:
-        defaults = FCNParams().model_dump()
-        changed = {k: v for k, v in self.get_params().items() if defaults[k] != v}
-        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
+        resolve_device(self.device, "fcn segmenter")
 
     @property
     def is_fitted(self) -> bool:

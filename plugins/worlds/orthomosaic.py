@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap.errors import UserError
 from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
+from novelmap.params import Configurable
 from novelmap.windowed import RasterSource, Validity, Window, WindowedRaster, any_labelled
 from novelmap_worlds.classes import IGNORE, check_label_values, merge_lookup
 from novelmap_worlds.lazy import (
@@ -240,48 +241,13 @@ def read_class_ids(labels: np.ndarray, where: str) -> np.ndarray:
     return labels.astype(np.int64)
 
 
-class OrthomosaicWorld(WorldSource):
-    """Reads an image and label raster pair (and optional calibration / test pairs)."""
+class OrthomosaicWorld(Configurable, WorldSource):
+    """Reads an image and label raster pair (and optional calibration / test pairs).
 
-    def __init__(
-        self,
-        image: str | None = None,
-        labels: str | None = None,
-        class_names: list[str] | None = None,
-        colours: dict[str, Colour] | None = None,
-        ignore_colours: list[Colour] | None = None,
-        ignore_values: list[int] | None = None,
-        merge: dict[str, str | None] | None = None,
-        bands: list[int] | None = None,
-        band_names: list[str] | None = None,
-        normalise: Normalise = "dtype",
-        percentile: float = 99.5,
-        max_value: float | None = None,
-        nodata: float | None = None,
-        calibration_image: str | None = None,
-        calibration_labels: str | None = None,
-        test_image: str | None = None,
-        test_labels: str | None = None,
-        name: str | None = None,
-    ) -> None:
-        self.image = image
-        self.labels = labels
-        self.class_names = class_names
-        self.colours = colours
-        self.ignore_colours = ignore_colours
-        self.ignore_values = [255] if ignore_values is None else ignore_values
-        self.merge = merge
-        self.bands = bands
-        self.band_names = band_names
-        self.normalise = normalise
-        self.percentile = percentile
-        self.max_value = max_value
-        self.nodata = nodata
-        self.calibration_image = calibration_image
-        self.calibration_labels = calibration_labels
-        self.test_image = test_image
-        self.test_labels = test_labels
-        self.name = name
+    Parameters as in ``OrthomosaicParams``, validated at construction; the rasters
+    are first looked at by ``describe`` or ``load``."""
+
+    Params = OrthomosaicParams
 
     def _check_params(self) -> None:
         missing = [p for p in ("image", "labels") if not getattr(self, p)]

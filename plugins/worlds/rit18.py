@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from novelmap.errors import UserError
 from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
+from novelmap.params import Configurable
 from novelmap_worlds.classes import IGNORE, check_label_values, merge_lookup
 from novelmap_worlds.raster import (
     Normalise,
@@ -277,28 +278,11 @@ def read_flight(path: Path, flight: str) -> tuple[np.ndarray, np.ndarray]:
     return data, labels
 
 
-class Rit18World(WorldSource):
-    """Loads RIT-18 on ``load()``; see the module docstring."""
+class Rit18World(Configurable, WorldSource):
+    """Loads RIT-18 on ``load()``; see the module docstring. Parameters as in
+    ``Rit18Params``, validated at construction."""
 
-    def __init__(
-        self,
-        path: str = "rit18_data.mat",
-        survey: str = "train",
-        calibration: bool = True,
-        bands: list[int] | None = None,
-        merge: str | dict[str, str | None] = "paper4",
-        normalise: Normalise = "percentile",
-        percentile: float = 99.5,
-        max_value: float = 65535.0,
-    ) -> None:
-        self.path = path
-        self.survey = survey
-        self.calibration = calibration
-        self.bands = bands
-        self.merge = merge
-        self.normalise = normalise
-        self.percentile = percentile
-        self.max_value = max_value
+    Params = Rit18Params
 
     def _merge_table(self) -> dict[str, str | None] | None:
         if isinstance(self.merge, str):

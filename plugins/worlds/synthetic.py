@@ -15,10 +15,10 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.errors import UserError
 from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
+from novelmap.params import Configurable
 from novelmap_worlds.appearance import AUTUMN, SURVEY, blend
 from novelmap_worlds.render import SCENE_PLANES, Painter, make_textures, paint
 from novelmap_worlds.scene import CLASS_NAMES, Scene
@@ -95,71 +95,37 @@ def _for_painting(scene: Scene) -> tuple[Scene, np.ndarray]:
     return scene, labels
 
 
-class SyntheticWorld(WorldSource):
-    """Generates the map on ``load()``; see the module docstring."""
+class SyntheticWorld(Configurable, WorldSource):
+    """Generates the map on ``load()``; see the module docstring. Parameters as in
+    ``SyntheticParams``, validated at construction."""
 
-    def __init__(
-        self,
-        seed: int = 0,
-        height: int = 3072,
-        width: int = 3072,
-        bands: int = 3,
-        water_fraction: float = 0.05,
-        tree_cover: float = 0.22,
-        calibration: bool = True,
-        season_shift: float = 1.0,
-        lake_change: float = -0.3,
-        bare_change: float = 0.02,
-    ) -> None:
-        self.seed = seed
-        self.height = height
-        self.width = width
-        self.bands = bands
-        self.water_fraction = water_fraction
-        self.tree_cover = tree_cover
-        self.calibration = calibration
-        self.season_shift = season_shift
-        self.lake_change = lake_change
-        self.bare_change = bare_change
-
-    def _params(self) -> SyntheticParams:
-        """The parameters, checked as the config checks them (a world built in
-        Python skips the config): one line per bad parameter."""
-        from novelmap.config import format_errors
-
-        values = {name: getattr(self, name) for name in SyntheticParams.model_fields}
-        try:
-            return SyntheticParams.model_validate(values)
-        except ValidationError as exc:
-            raise UserError(*format_errors(exc, SyntheticParams, prefix=("synthetic",))) from None
+    Params = SyntheticParams
 
     def describe(self) -> WorldInfo:
         """From the parameters alone, nothing painted: the map is ``height`` x
         ``width`` with ``bands`` bands, and so is the calibration epoch when
         ``calibration`` is on. There is never a test map."""
-        p = self._params()
-        survey = MapInfo(p.height, p.width, p.bands)
-        return WorldInfo(survey, CLASS_NAMES, survey if p.calibration else None, None)
+        survey = MapInfo(self.height, self.width, self.bands)
+        return WorldInfo(survey, CLASS_NAMES, survey if self.calibration else None, None)
 
     def load(self) -> World:
-        p = self._params()  # checked and coerced (e.g. 512.0 -> 512)
-        seeds = np.random.SeedSequence(p.seed).spawn(len(STREAMS))
+        seeds = np.random.SeedSequence(self.seed).spawn(len(STREAMS))
         rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
-        shape = (p.height, p.width)
-        site = build_site(rngs, shape, p.water_fraction, p.tree_cover)
+        shape = (self.height, self.width)
+        site = build_site(rngs, shape, self.water_fraction, self.tree_cover)
         # Peak memory: the calibration scene is laid out first (it needs the
         # most temporaries), the layout goes before the textures come, and
         # the painter frees the rows of scenes and textures as it paints.
         epochs = []
-        if p.calibration:
-            changes = make_changes(rngs["changes"], site, p.lake_change, p.bare_change)
-            look = blend(SURVEY, AUTUMN, p.season_shift)
+        if self.calibration:
+            changes = make_changes(rngs["changes"], site, self.lake_change, self.bare_change)
+            look = blend(SURVEY, AUTUMN, self.season_shift)
             epochs.append((*_for_painting(rasterise(site, changes)), look, rngs["calibration"]))
             del changes
         scene = rasterise(site)
         del site
         epochs.insert(0, (*_for_painting(scene), SURVEY, rngs["survey"]))
-        painters = [Painter(scene, look, rng, p.bands) for scene, _, look, rng in epochs]
+        painters = [Painter(scene, look, rng, self.bands) for scene, _, look, rng in epochs]
         images = paint(painters, make_textures(rngs["texture"], shape, in_blocks=True))
         survey, *later = (
             MapData(image, labels) for image, (_, labels, _, _) in zip(images, epochs, strict=True)
@@ -169,6 +135,6 @@ class SyntheticWorld(WorldSource):
             class_names=CLASS_NAMES,
             ignore_index=255,
             calibration=later[0] if later else None,
-            band_names=BAND_NAMES[: p.bands],
-            name=f"synthetic-{p.seed}",
+            band_names=BAND_NAMES[: self.bands],
+            name=f"synthetic-{self.seed}",
         )

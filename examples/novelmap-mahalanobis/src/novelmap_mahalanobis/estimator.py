@@ -17,6 +17,7 @@ import numpy as np
 from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
+from novelmap.params import Configurable
 from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap_mahalanobis.gaussian import Gaussian, fit_gaussian
@@ -44,20 +45,12 @@ class MahalanobisParams(BaseModel):
     embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
 
 
-class MahalanobisNovelty(NoveltyEstimator):
+class MahalanobisNovelty(Configurable, NoveltyEstimator):
     """Mahalanobis distance of each patch embedding from a Gaussian of the labelled ones."""
 
-    def __init__(
-        self,
-        layer: str | None = None,
-        shrinkage: float | None = None,
-        max_vectors: int | None = 20_000,
-        embed_batch_size: int = 32,
-    ) -> None:
-        self.layer = layer
-        self.shrinkage = shrinkage
-        self.max_vectors = max_vectors
-        self.embed_batch_size = embed_batch_size
+    # The one declaration of the parameters: Configurable derives the keyword-only
+    # constructor from it, validates what it is given and keeps each as an attribute.
+    Params = MahalanobisParams
 
     # -- NoveltyEstimator -------------------------------------------------------
     def fit(

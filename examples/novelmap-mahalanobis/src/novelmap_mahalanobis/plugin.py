@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from novelmap import hookimpl
 
-from novelmap_mahalanobis.estimator import MahalanobisNovelty, MahalanobisParams
+from novelmap_mahalanobis.estimator import MahalanobisNovelty
 
 
 @hookimpl
@@ -17,6 +17,5 @@ def novelmap_register_novelty(register) -> None:
     register(
         "mahalanobis",
         MahalanobisNovelty,
-        params=MahalanobisParams,
         description="Mahalanobis distance of patch embeddings from a Gaussian of the labelled ones",
     )
