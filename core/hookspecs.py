@@ -15,7 +15,12 @@ documented with an example in ``docs/plugins.md``.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import pluggy
+
+if TYPE_CHECKING:
+    from novelmap.records import MissionRecord
 
 PROJECT = "novelmap"
 
@@ -51,6 +56,9 @@ def novelmap_register_planners(register) -> None:
 
 
 @hookspec
-def novelmap_mission_finished(record: dict) -> None:
-    """Called after each mission with its metrics record, the dict written to
-    ``metrics.jsonl`` (for loggers and live dashboards). Return values are ignored."""
+def novelmap_mission_finished(record: MissionRecord) -> None:
+    """Called after each mission with its metrics record (for loggers and live
+    dashboards): a ``novelmap.records.MissionRecord``, typed fields and a
+    read-only mapping of the JSON line written to ``metrics.jsonl``
+    (``record.miou`` or ``record["miou"]``; ``record.to_json()`` for the dict).
+    Return values are ignored."""

@@ -56,6 +56,7 @@ from novelmap.interfaces import (
 from novelmap.plugin_checks import check_heatmaps, check_world, guard, one_line, plugin_label
 from novelmap.preflight import RunPlan, preflight
 from novelmap.progress import Progress
+from novelmap.records import MissionRecord
 from novelmap.registry import Registry, get_registry
 from novelmap.results import RunStore, json_safe, write_json, write_npz
 from novelmap.scoring import NoveltyField, score_map
@@ -71,11 +72,11 @@ class RunResult:
 
     run_dir: Path
     config: PipelineConfig
-    records: list[dict[str, Any]]
+    records: list[MissionRecord]
 
     @property
-    def miou(self) -> list[float]:
-        return [r["miou"] for r in self.records]
+    def miou(self) -> list[float | None]:
+        return [r.miou for r in self.records]
 
 
 #: Fewer held-out cells than this do not calibrate alpha and beta.
@@ -199,7 +200,7 @@ class MissionLoop:
         return self.labels[id(plugin)]
 
     # -- resume ---------------------------------------------------------------
-    def restore(self, records: list[dict[str, Any]]) -> None:
+    def restore(self, records: list[MissionRecord]) -> None:
         """Pick up after the last committed mission of an interrupted run.
 
         What the run directory holds is read back here, before the run writes
@@ -207,8 +208,8 @@ class MissionLoop:
         """
         store = self.store
         for r in records:
-            self.pool_cells.extend(Cell(*c) for c in store.read_path(r["mission"])["collected"])
-        last = records[-1]["mission"]
+            self.pool_cells.extend(Cell(*c) for c in store.read_path(r.mission)["collected"])
+        last = records[-1].mission
         checkpoint = store.state_file(last, "segmenter.pt")
         where_checkpoint = checkpoint.relative_to(store.root)
         self.load_segmenter(checkpoint, lambda problem: store.damaged(where_checkpoint, problem))
@@ -220,7 +221,7 @@ class MissionLoop:
             store.read_state_npz(last, "memory.npz"),
             lambda problem: store.damaged(where_memory, problem),
         )
-        self.restore_novelty(last, self._pool(), (records[-1]["alpha"], records[-1]["beta"]))
+        self.restore_novelty(last, self._pool(), (records[-1].alpha, records[-1].beta))
 
     def load_memory(
         self, arrays: dict[str, np.ndarray], damaged: Callable[[str], Exception]
@@ -475,7 +476,7 @@ class MissionLoop:
             )
         return (scores, prediction), field
 
-    def run_mission(self, mission: int) -> dict[str, Any]:
+    def run_mission(self, mission: int) -> MissionRecord:
         cfg, grid, survey = self.config, self.grid, self.world.survey
         plan = self.plan_mission(mission)
         start, planner_name = plan.spec.start, plan.planner_name
@@ -506,27 +507,27 @@ class MissionLoop:
         t_eval = learned.seconds_evaluate
 
         alpha, beta = self.thresholds
-        record = {
-            "mission": mission,
-            "planner": planner_name,
-            "start": list(start),
-            "labelled_images": len(self.pool_cells),
-            "new_images": len(collected),
-            "cells_visited": len(set(path)),
-            "revisited_cells": revisited,
-            "path_length": len(path) - 1,
-            "miou": scores["miou"],
-            "pixel_accuracy": scores["pixel_accuracy"],
-            "iou": dict(zip(self.world.class_names, scores["iou"], strict=True)),
-            "confusion": scores["confusion"],
-            "pool_class_pixels": dict(
+        record = MissionRecord(
+            mission=mission,
+            planner=planner_name,
+            start=(int(start[0]), int(start[1])),
+            labelled_images=len(self.pool_cells),
+            new_images=len(collected),
+            cells_visited=len(set(path)),
+            revisited_cells=revisited,
+            path_length=len(path) - 1,
+            miou=scores["miou"],
+            pixel_accuracy=scores["pixel_accuracy"],
+            iou=dict(zip(self.world.class_names, scores["iou"], strict=True)),
+            confusion=scores["confusion"],
+            pool_class_pixels=dict(
                 zip(self.world.class_names, self._class_pixels(pool), strict=True)
             ),
-            "alpha": alpha,
-            "beta": beta,
-            "calibration": calibration_source,
-            "seconds": {"fly": t_fly, "train": t_train, "refit": t_refit, "evaluate": t_eval},
-        }
+            alpha=float(alpha),
+            beta=float(beta),
+            calibration=calibration_source,
+            seconds={"fly": t_fly, "train": t_train, "refit": t_refit, "evaluate": t_eval},
+        )
         maps = None
         if cfg.output.save_maps:
             maps = {
@@ -704,7 +705,7 @@ def run_pipeline(
     store.check_claimable()
     digest = cfg.config_hash()
     if not fresh and store.is_run and store.is_complete and store.stored_hash() == digest:
-        return RunResult(store.root, cfg, store.records())
+        return RunResult(store.root, cfg, store.mission_records())
     plan = preflight(cfg, registry)
     created = not store.root.exists()
     store.claim()
@@ -715,7 +716,7 @@ def run_pipeline(
         if created:
             store.unclaim()  # nothing was written: leave no trace of the attempt
         raise
-    return RunResult(store.root, cfg, store.records())
+    return RunResult(store.root, cfg, store.mission_records())
 
 
 def _run_locked(
@@ -735,7 +736,7 @@ def _run_locked(
             f"{store.root}: holds a run of another config (hash {old}, this one {digest}); "
             "choose another --out or pass --fresh to replace it"
         )
-    done = store.records()
+    done = store.mission_records()
     bar = Progress(cfg.missions.count, enabled=progress)
     begun = False
     try:
@@ -752,7 +753,7 @@ def _run_locked(
                 record = loop.run_mission(mission)
                 with guard("a novelmap_mission_finished hook", "novelmap_mission_finished"):
                     registry.pm.hook.novelmap_mission_finished(record=record)
-                bar.mission_done(record["miou"])
+                bar.mission_done(record.miou)
     except PluginError as exc:
         if begun:
             exc.log_path = str(store.append_log(traceback.format_exc()))

@@ -38,7 +38,7 @@ import shutil
 import tempfile
 import zipfile
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -47,6 +47,7 @@ import yaml
 
 from novelmap.dirlock import LOCK, DirectoryLock, current_umask
 from novelmap.errors import DamagedRunError, UserError
+from novelmap.records import MissionRecord
 
 MARKER = ".novelmap-run"
 CONFIG = "config.yaml"
@@ -297,6 +298,17 @@ class RunStore:
                     records.append(record)
         return records
 
+    def mission_records(self) -> list[MissionRecord]:
+        """:meth:`records` as typed ``MissionRecord`` objects; a record that does not
+        parse is a ``DamagedRunError`` naming its line."""
+        out = []
+        for i, data in enumerate(self.records(), 1):
+            try:
+                out.append(MissionRecord.from_json(data))
+            except ValueError as exc:
+                raise self.damaged(f"{METRICS}:{i}", f"record {exc}") from None
+        return out
+
     def mission_dir(self, mission: int) -> Path:
         return self.root / MISSIONS / f"{mission:03d}"
 
@@ -305,7 +317,7 @@ class RunStore:
 
     def commit_mission(
         self,
-        record: dict[str, Any],
+        record: MissionRecord | Mapping[str, Any],
         path: list,
         collected: list,
         maps: dict[str, np.ndarray] | None,
@@ -315,6 +327,8 @@ class RunStore:
 
         ``write_state(directory)`` writes what resuming after this mission needs.
         """
+        if isinstance(record, MissionRecord):
+            record = record.to_json()
         mission = record["mission"]
         mdir = self.mission_dir(mission)
         write_json(mdir / "path.json", {"path": json_safe(path), "collected": json_safe(collected)})

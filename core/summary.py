@@ -52,7 +52,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -63,6 +63,7 @@ import yaml
 
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.matrix import canonical, read_matrix_json, run_status
+from novelmap.records import MissionRecord
 from novelmap.results import CONFIG, METRICS, RunStore, write_text
 
 CONFIDENCE = 0.95
@@ -136,8 +137,8 @@ class RunData:
         return config
 
     @cached_property
-    def records(self) -> list[dict[str, Any]]:
-        return self.store.records()
+    def records(self) -> list[MissionRecord]:
+        return self.store.mission_records()
 
     @property
     def planner(self) -> str:
@@ -177,18 +178,14 @@ class RunData:
             raise damaged(self.run_dir, CONFIG, "missing")
         if not self.records:
             raise damaged(self.run_dir, METRICS, "no committed mission")
-        for i, record in enumerate(self.records, 1):
-            n = record.get("labelled_images")
-            if not isinstance(n, int | float) or isinstance(n, bool):
-                raise damaged(self.run_dir, f"{METRICS}:{i}", "no number of labelled images")
         output = self.config.get("output")
         if isinstance(output, dict) and isinstance(output.get("save_maps"), bool):
             save_maps = output["save_maps"]
         else:
-            save_maps = any(self.has_maps(r["mission"]) for r in self.records)
+            save_maps = any(self.has_maps(r.mission) for r in self.records)
         shape = None
         for record in self.records:
-            mission = record["mission"]
+            mission = record.mission
             if save_maps or self.has_maps(mission):
                 # read_maps reads every array: a truncated or corrupt file fails here.
                 self._novelty[mission] = _novelty_of(self.maps(mission))
@@ -328,7 +325,7 @@ def _number(value: Any) -> float:
     return float(value) if isinstance(value, int | float) else math.nan
 
 
-def images_to_target(records: Sequence[dict[str, Any]], target: float) -> int | None:
+def images_to_target(records: Sequence[Mapping[str, Any]], target: float) -> int | None:
     """Labelled images when the mIoU first reaches ``target``; ``None`` if it never does."""
     for r in records:
         if _number(r.get("miou")) >= target:
@@ -382,7 +379,7 @@ def high_novelty_catch(run: RunData) -> tuple[int, int] | None:
     return (caught, high) if used else None
 
 
-def revisited_cells(records: Sequence[dict[str, Any]]) -> list[float | None]:
+def revisited_cells(records: Sequence[Mapping[str, Any]]) -> list[float | None]:
     """Each record's ``revisited_cells`` (``None`` where the record lacks it)."""
     out: list[float | None] = []
     for r in records:
@@ -398,7 +395,7 @@ def _rate(counts: tuple[int, int] | None) -> float | None:
     return counts[0] / counts[1]
 
 
-def class_balance(records: Sequence[dict[str, Any]]) -> tuple[dict[str, float], float] | None:
+def class_balance(records: Sequence[Mapping[str, Any]]) -> tuple[dict[str, float], float] | None:
     """Pixel share per class and normalised entropy of the final labelled pool."""
     if not records or not records[-1].get("pool_class_pixels"):
         return None
