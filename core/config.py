@@ -46,7 +46,8 @@ from novelmap.yaml_loading import YamlProblem, cut, load_yaml, show
 
 #: Bumped whenever a default changes what a run computes (2: mission memory on
 #: by default, spread starts that do not cycle; 3: the fcn warm-starts after
-#: mission 1 with 8 epochs, channels-last kernels); part of every config hash.
+#: mission 1 with 8 epochs, channels-last kernels, knn search approximate from
+#: 100k pool vectors); part of every config hash.
 RESULTS_VERSION = 3
 
 #: The plugin of each section when the config names none.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -60,7 +62,9 @@ def test_pool_smaller_than_k_averages_over_the_whole_pool():
     assert est.pool_size_ == 2
 
 
-@pytest.mark.parametrize("backend", ["torch", "faiss_flat", "faiss_ivf", "faiss_hnsw"])
+@pytest.mark.parametrize(
+    "backend", ["auto", "torch", "faiss_flat", "faiss_ivf", "faiss_ivfpq", "faiss_hnsw"]
+)
 def test_every_backend_scores_the_hand_case(backend):
     pool, grid = embedding_pool([unit(a) for a in range(0, 360, 15)])
     est = KNNNovelty(k=3, backend=backend, patch_grid=None).fit(
@@ -190,3 +194,56 @@ def test_neighbours_an_approximate_search_misses_are_left_out_of_the_mean():
     # Only the 40 vectors of the probed list are found: the mean is over those.
     expected = 1 - np.cos(np.deg2rad(np.linspace(-5, 5, 40))).mean()
     np.testing.assert_allclose(heat, [[[expected]]], atol=1e-6)
+
+
+def clustered_pool(n: int, dim: int, seed: int):
+    """``n`` post-ReLU-like vectors as one pool "image" of 1 x n patches, and its grid."""
+    rng = np.random.default_rng(seed)
+    centres = rng.random((32, dim))
+    vectors = np.maximum(centres[rng.integers(0, 32, n)] + 0.2 * rng.standard_normal((n, dim)), 0)
+    return embedding_pool(vectors)
+
+
+def test_auto_scores_the_same_twice_and_says_which_backend_it_searched():
+    pool, grid = clustered_pool(3000, 32, seed=0)
+    query = np.random.default_rng(1).random((2, 4, 4, 32)).astype(np.float32)
+    cells = [Cell(0, 0), Cell(0, 1)]
+    fit = lambda **kw: KNNNovelty(patch_grid=None, **kw).fit(  # noqa: E731
+        pool, IdentityEmbedder(), grid=grid, seed=3
+    )
+    a, b = fit(auto_min_pool=3000), fit(auto_min_pool=3000)
+    assert a.backend_ == "faiss_ivfpq" and fit().backend_ == "torch"
+    np.testing.assert_array_equal(a.score(query, cells), b.score(query, cells))
+    exact = KNNNovelty(patch_grid=None, backend="torch").fit(
+        pool, IdentityEmbedder(), grid=grid, seed=3
+    )
+    np.testing.assert_allclose(a.score(query, cells), exact.score(query, cells), atol=2e-3)
+
+
+def test_params_defaults_agree_with_the_constructor():
+    import inspect
+
+    defaults = {name: p.default for name, p in inspect.signature(KNNNovelty).parameters.items()}
+    assert defaults == {name: f.default for name, f in KNNParams.model_fields.items()}
+    assert all(f.description for f in KNNParams.model_fields.values())
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"backend": "annoy"}, "unknown backend 'annoy'"),
+        ({"probe_fraction": 1.5}, "probe_fraction must be in (0, 1]"),
+    ],
+)
+def test_a_bad_index_parameter_fails_in_one_line(options, message):
+    ((name, value),) = options.items()
+    with pytest.raises(UserError, match=f"^KNNNovelty.{name}: ") as err:
+        KNNNovelty(**options)  # refused when built, like a config
+    assert "\n" not in str(err.value)
+    # Set behind the validation's back, it still fails the fit in one line.
+    knn = KNNNovelty()
+    setattr(knn, name, value)
+    pool, grid = embedding_pool([unit(0), unit(90)])
+    with pytest.raises(UserError, match=re.escape(message)) as err:
+        knn.fit(pool, IdentityEmbedder(), grid=grid, seed=0)
+    assert "\n" not in str(err.value)

@@ -1,4 +1,4 @@
-"""Cosine kNN search backends: exact hand cases, chunk merging, faiss agreement, recall."""
+"""Cosine kNN search backends: exact hand cases, chunk merging, faiss agreement, recall, auto."""
 
 from __future__ import annotations
 
@@ -10,11 +10,16 @@ from hypothesis import strategies as st
 
 from novelmap.errors import UserError
 from novelmap_novelty_knn.search import (
+    AUTO_MIN_POOL,
     BACKENDS,
+    HybridIVFIndex,
+    TorchExactIndex,
+    _merge,
     build_index,
     l2_normalize,
     neighbour_recall,
     recall_at_k,
+    resolve_backend,
 )
 
 torch.set_num_threads(1)
@@ -175,3 +180,79 @@ def test_ivf_pads_missing_neighbours_with_nan_and_minus_one():
     sims, idx = index.search(np.array([unit(0)]), k=60)
     assert (idx[0, :40] >= 0).all() and (idx[0, :40] < 40).all()
     assert (idx[0, 40:] == -1).all() and np.isnan(sims[0, 40:]).all()
+
+
+def mixed_clusters(n: int, dim: int, seed: int, n_queries: int = 256):
+    """Pool and fresh queries around the same non-negative centres (post-ReLU-like)."""
+    rng = np.random.default_rng(seed)
+    centres = rng.random((64, dim))
+    points = centres[rng.integers(0, 64, n + n_queries)]
+    points = np.maximum(points + 0.15 * rng.standard_normal(points.shape), 0).astype(np.float32)
+    return points[:n], points[n:]
+
+
+def test_auto_is_exact_below_the_threshold_and_picks_the_ann_by_dimension_above():
+    assert resolve_backend("auto", 99_999, 64) == "torch"
+    assert resolve_backend("auto", AUTO_MIN_POOL, 64) == "faiss_ivfpq"
+    assert resolve_backend("auto", AUTO_MIN_POOL, 8) == "faiss_ivf"
+    assert resolve_backend("faiss_hnsw", 10, 8) == "faiss_hnsw"  # explicit choices stay
+    pool, _ = mixed_clusters(2000, 32, seed=0)
+    assert isinstance(build_index(pool, "auto", auto_min_pool=2001), TorchExactIndex)
+    assert isinstance(build_index(pool, "auto", auto_min_pool=2000), HybridIVFIndex)
+    ivf = build_index(pool[:, :8], "auto", auto_min_pool=2000)
+    assert ivf.index_.nlist == round(2000**0.5) and ivf.index_.nprobe == 8
+
+
+@pytest.mark.parametrize("dim", [8, 64])
+def test_auto_ann_recall_at_20_is_at_least_095_against_exact(dim):
+    pool, queries = mixed_clusters(20_000, dim, seed=1)
+    recall = recall_at_k(pool, queries, k=20, backend="auto", auto_min_pool=10_000)
+    assert recall >= 0.95
+
+
+def test_ivfpq_returns_distinct_neighbours_best_first_with_exact_similarities():
+    pool, queries = mixed_clusters(3000, 32, seed=2, n_queries=50)
+    sims, idx = build_index(pool, "faiss_ivfpq").search(queries, 20)
+    assert all(len(set(row)) == 20 for row in idx.tolist()) and (idx >= 0).all()
+    assert (np.diff(sims, axis=1) <= 0).all()
+    exact = np.take_along_axis(l2_normalize(queries) @ l2_normalize(pool).T, idx, axis=1)
+    np.testing.assert_allclose(sims, exact, atol=1e-5)
+
+
+def test_merge_drops_duplicates_and_pads_what_is_missing():
+    sims = np.array([[0.9, 0.5, 0.9, 0.7]], np.float32)
+    s, i = _merge(sims, np.array([[3, 1, 3, -1]]), 3)
+    np.testing.assert_array_equal(i, [[3, 1, -1]])
+    assert s[0, 0] == np.float32(0.9) and s[0, 1] == np.float32(0.5) and np.isnan(s[0, 2])
+
+
+def test_ivfpq_search_is_deterministic_for_the_same_data_and_seed():
+    pool, queries = mixed_clusters(3000, 32, seed=3)
+    a = build_index(pool, "faiss_ivfpq", seed=4).search(queries, 20)
+    b = build_index(pool, "faiss_ivfpq", seed=4).search(queries, 20)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"backend": "annoy"}, "unknown backend 'annoy'; expected one of ('auto', 'torch'"),
+        ({"probe_fraction": 0.0}, "probe_fraction must be in (0, 1], got 0.0"),
+        ({"refine_factor": 0}, "refine_factor must be >= 1, got 0"),
+        ({"auto_min_pool": 0}, "auto_min_pool must be >= 1, got 0"),
+    ],
+)
+def test_bad_index_parameters_give_a_one_line_error(options, message):
+    with pytest.raises(UserError) as err:
+        build_index(np.eye(3), **{"backend": "auto", **options})
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_ivfpq_answers_a_large_batch_in_blocks_as_it_answers_each_query():
+    pool, queries = mixed_clusters(3000, 32, seed=5, n_queries=2300)  # > one 64 MB block
+    index = build_index(pool, "faiss_ivfpq")
+    sims, idx = index.search(queries, 20)
+    s_one, i_one = index.search(queries[-5:], 20)
+    np.testing.assert_array_equal(idx[-5:], i_one)
+    np.testing.assert_allclose(sims[-5:], s_one, atol=1e-6)

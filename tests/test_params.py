@@ -211,8 +211,6 @@ def _specs():
 
 @pytest.mark.parametrize("spec", _specs(), ids=lambda s: f"{s.kind}:{s.name}")
 def test_every_configurable_plugin_declares_its_params_once(spec):
-    if not (isinstance(spec.factory, type) and issubclass(spec.factory, Configurable)):
-        pytest.skip(f"{spec.factory.__name__} is not Configurable yet")
     assert spec.params is spec.factory.Params
     built = spec.build({})
     assert built.get_params() == spec.params().model_dump()
@@ -227,14 +225,13 @@ def test_every_configurable_plugin_declares_its_params_once(spec):
         spec.factory(no_such_parameter=1)
 
 
-def test_every_built_in_but_knn_is_configurable():
-    # knn is being converted separately; every other built-in must be Configurable.
+def test_every_built_in_is_configurable():
     plain = [
         f"{s.kind}:{s.name}"
         for s in _specs()
         if not (isinstance(s.factory, type) and issubclass(s.factory, Configurable))
     ]
-    assert set(plain) <= {"novelty:knn"}, plain
+    assert plain == [], plain
 
 
 # -- the registry -------------------------------------------------------------------

@@ -17,6 +17,12 @@ non-negative embeddings (after a ReLU) keep them in ``[0, 1]``.
 
 A pool with fewer than ``k`` vectors uses all of them. ``max_pool`` caps the
 pool by a uniform subsample drawn from the fit seed.
+
+The default ``backend`` ``auto`` searches exactly below ``auto_min_pool``
+vectors (100k; the default 24 x 24-cell world gives at most 36,864) and
+approximately from there, with recall@20 >= 0.95 against exact search in the
+benchmark (see ``novelmap_novelty_knn.search``, BENCHMARKS.md knn). Scores
+are deterministic for a given pool, seed and faiss thread count.
 """
 
 from __future__ import annotations
@@ -30,7 +36,16 @@ from pydantic import BaseModel, ConfigDict, Field
 from novelmap.embedding import check_images, embed_patches
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
-from novelmap_novelty_knn.search import CosineIndex, build_index
+from novelmap.params import Configurable
+from novelmap_novelty_knn.search import (
+    AUTO_MIN_POOL,
+    AUTO_PQ_MIN_DIM,
+    PROBE_FRACTION,
+    REFINE_FACTOR,
+    CosineIndex,
+    build_index,
+    resolve_backend,
+)
 
 
 class KNNParams(BaseModel):
@@ -48,8 +63,12 @@ class KNNParams(BaseModel):
         description="embeddings average-pooled to patch_grid x patch_grid patches per cell; "
         "null = the layer's own resolution",
     )
-    backend: Literal["torch", "faiss_flat", "faiss_ivf", "faiss_hnsw"] = Field(
-        "torch", description="search backend: exact torch or faiss flat, approximate IVF or HNSW"
+    backend: Literal["auto", "torch", "faiss_flat", "faiss_ivf", "faiss_ivfpq", "faiss_hnsw"] = (
+        Field(
+            "auto",
+            description="search backend: auto = exact torch below auto_min_pool vectors, "
+            "approximate from there; exact torch or faiss flat; approximate IVF, IVF-PQ or HNSW",
+        )
     )
     max_pool: int | None = Field(
         None, ge=1, description="cap on pool vectors, by seeded uniform subsampling; null = all"
@@ -58,43 +77,41 @@ class KNNParams(BaseModel):
     pool_chunk: int = Field(
         8192, ge=1, description="torch backend: pool vectors per similarity-matrix chunk"
     )
-    nlist: int = Field(64, ge=1, description="faiss_ivf: number of k-means lists")
-    nprobe: int = Field(8, ge=1, description="faiss_ivf: lists searched per query")
+    nlist: int = Field(
+        64, ge=1, description="faiss_ivf: number of k-means lists (auto: about sqrt(pool))"
+    )
+    nprobe: int = Field(
+        8, ge=1, description="faiss_ivf, faiss_ivfpq (8-bit scan), auto: lists searched per query"
+    )
+    probe_fraction: float = Field(
+        PROBE_FRACTION,
+        gt=0.0,
+        le=1.0,
+        description="faiss_ivfpq: share of lists scanned by 4-bit codes at 1M vectors "
+        "(a larger share of smaller pools)",
+    )
+    refine_factor: int = Field(
+        REFINE_FACTOR,
+        ge=1,
+        description="faiss_ivfpq: candidates per neighbour and scan re-ranked exactly",
+    )
+    auto_min_pool: int = Field(
+        AUTO_MIN_POOL, ge=1, description="auto: pool size from which search is approximate"
+    )
+    auto_pq_min_dim: int = Field(
+        AUTO_PQ_MIN_DIM,
+        ge=1,
+        description="auto: embedding dimension from which the ANN is faiss_ivfpq, faiss_ivf below",
+    )
     hnsw_m: int = Field(32, ge=2, description="faiss_hnsw: graph links per node (M)")
     ef_construction: int = Field(128, ge=1, description="faiss_hnsw: beam width while building")
     ef_search: int = Field(128, ge=1, description="faiss_hnsw: beam width while searching")
 
 
-class KNNNovelty(NoveltyEstimator):
+class KNNNovelty(Configurable, NoveltyEstimator):
     """Mean cosine distance to the ``k`` nearest labelled patches (see module docstring)."""
 
-    def __init__(
-        self,
-        k: int = 20,
-        layer: str | None = None,
-        patch_grid: int | None = 8,
-        backend: str = "torch",
-        max_pool: int | None = None,
-        embed_batch_size: int = 32,
-        pool_chunk: int = 8192,
-        nlist: int = 64,
-        nprobe: int = 8,
-        hnsw_m: int = 32,
-        ef_construction: int = 128,
-        ef_search: int = 128,
-    ) -> None:
-        self.k = k
-        self.layer = layer
-        self.patch_grid = patch_grid
-        self.backend = backend
-        self.max_pool = max_pool
-        self.embed_batch_size = embed_batch_size
-        self.pool_chunk = pool_chunk
-        self.nlist = nlist
-        self.nprobe = nprobe
-        self.hnsw_m = hnsw_m
-        self.ef_construction = ef_construction
-        self.ef_search = ef_search
+    Params = KNNParams
 
     def fit(self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int) -> KNNNovelty:
         images = check_images(pool.images, None, "knn novelty fit (labelled pool)")
@@ -116,6 +133,14 @@ class KNNNovelty(NoveltyEstimator):
             hnsw_m=self.hnsw_m,
             ef_construction=self.ef_construction,
             ef_search=self.ef_search,
+            probe_fraction=self.probe_fraction,
+            refine_factor=self.refine_factor,
+            auto_min_pool=self.auto_min_pool,
+            auto_pq_min_dim=self.auto_pq_min_dim,
+        )
+        #: The concrete backend searched (``auto`` resolved by pool size and dimension).
+        self.backend_ = resolve_backend(
+            self.backend, len(vectors), vectors.shape[1], self.auto_min_pool, self.auto_pq_min_dim
         )
         self.segmenter_ = segmenter
         self.layer_ = layer

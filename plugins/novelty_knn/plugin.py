@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from novelmap import hookimpl
-from novelmap_novelty_knn.estimator import KNNNovelty, KNNParams
+from novelmap_novelty_knn.estimator import KNNNovelty
 
 
 @hookimpl
@@ -11,6 +11,5 @@ def novelmap_register_novelty(register) -> None:
     register(
         "knn",
         KNNNovelty,
-        params=KNNParams,
         description="mean cosine distance of each patch embedding to its k nearest labelled ones",
     )

@@ -19,17 +19,32 @@ Backends (``BACKENDS``):
     Approximate, ``IndexIVFFlat``: k-means into ``nlist`` cells, ``nprobe``
     of them searched. k-means is seeded, so the index is a function of the
     data and the seed.
+``faiss_ivfpq``
+    Approximate, two IVF scans over one k-means quantizer of about sqrt(n)
+    lists (see :class:`HybridIVFIndex`): 8-bit codes of the ``nprobe``
+    nearest lists, 4-bit fast-scan codes (one 16-level code book per
+    dimension) of a larger share of lists (:func:`pq_nprobe`); the best
+    ``refine_factor * k`` candidates of each are re-ranked by their exact
+    similarity. Pools under 624 vectors (too few to train 16 codes per
+    dimension) are searched exactly with ``IndexFlatIP``.
 ``faiss_hnsw``
     Approximate, ``IndexHNSWFlat`` graph with ``M`` links per node,
     ``ef_construction`` / ``ef_search`` beam widths. Node levels are drawn
     from a seeded generator and the graph is built on one thread, because a
     multi-threaded insert order can change the graph from run to run.
 
+``auto`` (the estimator's default) is exact ``torch`` below ``auto_min_pool``
+vectors. From there it is ``faiss_ivf`` with about sqrt(n) lists and
+``nprobe`` of them below ``auto_pq_min_dim`` dimensions, where floats are
+cheap to scan and 4-bit codes too coarse (the 20 neighbours lie within 0.001
+in cosine), and ``faiss_ivfpq`` from it (see :func:`resolve_backend`).
+
 :func:`recall_at_k` measures an approximate backend against exact search.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -40,13 +55,64 @@ import torch
 
 from novelmap.errors import UserError
 
-Backend = Literal["torch", "faiss_flat", "faiss_ivf", "faiss_hnsw"]
-BACKENDS: tuple[str, ...] = ("torch", "faiss_flat", "faiss_ivf", "faiss_hnsw")
+Backend = Literal["auto", "torch", "faiss_flat", "faiss_ivf", "faiss_ivfpq", "faiss_hnsw"]
+#: The concrete backends; ``auto`` picks one of them by pool size and dimension.
+BACKENDS: tuple[str, ...] = ("torch", "faiss_flat", "faiss_ivf", "faiss_ivfpq", "faiss_hnsw")
+INDEX_CHOICES: tuple[str, ...] = ("auto", *BACKENDS)
 EXACT_BACKENDS: tuple[str, ...] = ("torch", "faiss_flat")
+
+#: ``auto`` searches approximately from this pool size on, exactly below. Measured
+#: (BENCHMARKS.md, knn): the smallest pool size benchmarked where the ANN at its
+#: defaults beats exact torch search with recall@20 >= 0.95 on clustered and real
+#: embeddings at D = 8, 64 and 512 (at 50k an earlier variant gave 0.949 at D = 64).
+AUTO_MIN_POOL = 100_000
+#: ``auto``'s ANN is ``faiss_ivfpq`` from this dimension on, ``faiss_ivf`` below.
+AUTO_PQ_MIN_DIM = 32
+#: ``faiss_ivfpq`` defaults: share of lists scanned by 4-bit codes at 1M vectors,
+#: candidates re-ranked per neighbour and scan.
+PROBE_FRACTION = 0.16
+REFINE_FACTOR = 6
 
 #: faiss warns below this many training points per k-means centroid; the IVF
 #: index lowers ``nlist`` instead of training on too few points per list.
 MIN_POINTS_PER_CENTROID = 39
+#: ``faiss_ivfpq`` trains k-means on at most this many points per list: at 1M
+#: vectors the build stays at seconds, and more points did not raise recall.
+IVFPQ_TRAIN_POINTS_PER_LIST = 64
+#: :func:`pq_nprobe`'s reference: the lists of a 1M-vector pool.
+PQ_REFERENCE_NLIST = 1000
+
+
+def resolve_backend(
+    backend: str,
+    n: int,
+    dim: int,
+    auto_min_pool: int = AUTO_MIN_POOL,
+    auto_pq_min_dim: int = AUTO_PQ_MIN_DIM,
+) -> str:
+    """The concrete backend for a pool of ``n`` vectors of ``dim`` (``auto``: by both)."""
+    if backend == "auto":
+        if n < auto_min_pool:
+            return "torch"
+        return "faiss_ivfpq" if dim >= auto_pq_min_dim else "faiss_ivf"
+    if backend not in BACKENDS:
+        raise UserError(
+            f"cosine search: unknown backend {backend!r}; expected one of {INDEX_CHOICES}"
+        )
+    return backend
+
+
+def ivf_nlist(n: int) -> int:
+    """About sqrt(n) lists (the IVF rule of thumb), at most ``n // 39``, at least 1."""
+    return max(1, min(round(math.sqrt(n)), n // MIN_POINTS_PER_CENTROID))
+
+
+def pq_nprobe(nlist: int, probe_fraction: float) -> int:
+    """Lists ``faiss_ivfpq`` scans by codes: ``probe_fraction`` of them at 1000
+    lists (1M vectors), a larger share of fewer lists, as ``nlist ** -0.35``
+    (measured: 0.16 of 1000 lists and 0.24 of 316 both give recall@20 about 0.96)."""
+    share = probe_fraction * (PQ_REFERENCE_NLIST / nlist) ** 0.35
+    return min(nlist, max(1, math.ceil(share * nlist)))
 
 
 def l2_normalize(vectors: np.ndarray) -> np.ndarray:
@@ -189,6 +255,75 @@ def _faiss_ivf(pool: np.ndarray, *, nlist: int, nprobe: int, seed: int) -> Faiss
     return wrapped
 
 
+class HybridIVFIndex(CosineIndex):
+    """``faiss_ivfpq``: candidates from two IVF scans over one k-means
+    quantizer, re-ranked by their exact similarity.
+
+    8-bit codes of the ``nprobe`` nearest lists find the neighbours of real
+    embeddings, which lie close together in a few lists where 4-bit codes
+    cannot rank them; 4-bit fast-scan codes of many more lists find those of
+    queries far from the pool (novel ones), spread over many lists that only
+    such codes are cheap enough to scan. Scanning codes instead of floats
+    also cuts the memory traffic, which bounds an IVF scan at 1M vectors.
+    """
+
+    def __init__(self, pool, near, wide, parts, refine_factor: int):
+        self.pool_, self.near_, self.wide_, self.parts_ = pool, near, wide, parts
+        self.refine_factor = refine_factor
+        self.size, self.dim = pool.shape
+
+    def _search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        kc = min(self.size, self.refine_factor * k)
+        # Blocks of queries keep the gathered candidates under 64 MB (a whole map at once).
+        rows = max(1, 2**24 // (2 * kc * self.dim))
+        parts = [self._block(queries[i : i + rows], k, kc) for i in range(0, len(queries), rows)]
+        return np.concatenate([s for s, _ in parts]), np.concatenate([i for _, i in parts])
+
+    def _block(self, queries: np.ndarray, k: int, kc: int) -> tuple[np.ndarray, np.ndarray]:
+        cand = np.c_[self.near_.search(queries, kc)[1], self.wide_.search(queries, kc)[1]]
+        ok = cand >= 0
+        sims = np.einsum("qd,qcd->qc", queries, self.pool_[np.where(ok, cand, 0)])
+        return _merge(sims, np.where(ok, cand, -1), k)
+
+
+def _merge(sims: np.ndarray, idx: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Best ``k`` distinct indices per row, best first; -1 / NaN where fewer."""
+    sims = np.where(idx >= 0, sims, -np.inf).astype(np.float32)
+    order = np.argsort(idx, axis=1, kind="stable")
+    idx, sims = np.take_along_axis(idx, order, 1), np.take_along_axis(sims, order, 1)
+    dup = np.zeros(idx.shape, bool)
+    dup[:, 1:] = idx[:, 1:] == idx[:, :-1]  # the same vector from both indexes
+    sims[dup] = -np.inf
+    best = np.argsort(-sims, axis=1, kind="stable")[:, :k]
+    sims, idx = np.take_along_axis(sims, best, 1), np.take_along_axis(idx, best, 1)
+    missing = ~np.isfinite(sims)
+    sims[missing], idx[missing] = np.nan, -1
+    return sims, idx
+
+
+def _faiss_ivfpq(
+    pool: np.ndarray, *, nprobe: int, probe_fraction: float, refine_factor: int, seed: int
+) -> CosineIndex:
+    import faiss
+
+    n, dim = pool.shape
+    if n < 16 * MIN_POINTS_PER_CENTROID:  # too few to train 16 codes per dimension
+        return _faiss_flat(pool)
+    nlist = ivf_nlist(n)
+    quantizer = faiss.IndexFlatIP(dim)
+    ip = faiss.METRIC_INNER_PRODUCT
+    wide = faiss.IndexIVFPQFastScan(quantizer, dim, nlist, dim, 4, ip)
+    wide.cp.seed = wide.pq.cp.seed = int(seed) % 2**31
+    wide.cp.max_points_per_centroid = IVFPQ_TRAIN_POINTS_PER_LIST
+    near = faiss.IndexIVFScalarQuantizer(quantizer, dim, nlist, faiss.ScalarQuantizer.QT_8bit, ip)
+    for index in (wide, near):  # the first trains the shared quantizer, both their codes
+        index.train(pool)
+        index.add(pool)
+    wide.nprobe = pq_nprobe(nlist, probe_fraction)
+    near.nprobe = min(nprobe, nlist)
+    return HybridIVFIndex(pool, near, wide, quantizer, refine_factor)
+
+
 def _faiss_hnsw(
     pool: np.ndarray, *, m: int, ef_construction: int, ef_search: int, seed: int
 ) -> FaissIndex:
@@ -215,12 +350,19 @@ def build_index(
     hnsw_m: int = 32,
     ef_construction: int = 128,
     ef_search: int = 128,
+    probe_fraction: float = PROBE_FRACTION,
+    refine_factor: int = REFINE_FACTOR,
+    auto_min_pool: int = AUTO_MIN_POOL,
+    auto_pq_min_dim: int = AUTO_PQ_MIN_DIM,
 ) -> CosineIndex:
     """An index over the rows of ``pool`` ``(n, dim)``; options only apply to their backend.
 
     ``nlist`` is lowered to ``n // 39`` (at least 1) so that k-means has the
-    points per centroid faiss asks for, and ``nprobe`` to ``nlist``.
+    points per centroid faiss asks for, and ``nprobe`` to ``nlist``. ``auto``
+    replaces ``nlist`` by about sqrt(n) (as ``faiss_ivfpq`` does).
     """
+    if not 0.0 < probe_fraction <= 1.0:
+        raise UserError(f"cosine search: probe_fraction must be in (0, 1], got {probe_fraction}")
     vectors = l2_normalize(pool)
     if vectors.shape[0] == 0:
         raise UserError("cosine search: the pool is empty; expected at least one vector")
@@ -230,20 +372,33 @@ def build_index(
         ("hnsw_m", hnsw_m),
         ("ef_construction", ef_construction),
         ("ef_search", ef_search),
+        ("refine_factor", refine_factor),
+        ("auto_min_pool", auto_min_pool),
+        ("auto_pq_min_dim", auto_pq_min_dim),
     ]:
         if value < 1:
             raise UserError(f"cosine search: {name} must be >= 1, got {value}")
+    n, dim = vectors.shape
+    if backend == "auto" and n >= auto_min_pool:
+        nlist = ivf_nlist(n)
+    backend = resolve_backend(backend, n, dim, auto_min_pool, auto_pq_min_dim)
     if backend == "torch":
         return TorchExactIndex(vectors, pool_chunk=pool_chunk, query_chunk=query_chunk)
     if backend == "faiss_flat":
         return _faiss_flat(vectors)
     if backend == "faiss_ivf":
         return _faiss_ivf(vectors, nlist=nlist, nprobe=nprobe, seed=seed)
-    if backend == "faiss_hnsw":
-        return _faiss_hnsw(
-            vectors, m=hnsw_m, ef_construction=ef_construction, ef_search=ef_search, seed=seed
+    if backend == "faiss_ivfpq":
+        return _faiss_ivfpq(
+            vectors,
+            nprobe=nprobe,
+            probe_fraction=probe_fraction,
+            refine_factor=refine_factor,
+            seed=seed,
         )
-    raise UserError(f"cosine search: unknown backend {backend!r}; expected one of {BACKENDS}")
+    return _faiss_hnsw(
+        vectors, m=hnsw_m, ef_construction=ef_construction, ef_search=ef_search, seed=seed
+    )
 
 
 def neighbour_recall(found: np.ndarray, exact: np.ndarray) -> float:
