@@ -249,6 +249,10 @@ class NoveltyEstimator(ABC):
     Estimators that need the segmenter at scoring time keep it from ``fit``.
     """
 
+    #: ``"control"`` for an estimator that ignores the images (the random
+    #: field), so that summaries can tell planner from estimator; else ``None``.
+    role: str | None = None
+
     @abstractmethod
     def fit(
         self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
@@ -408,6 +412,10 @@ class Planner(ABC):
     requires_novelty: bool = False
     #: Set by the oracle: it is handed every cell's novelty in ``MissionSpec``.
     uses_map_novelty: bool = False
+    #: What the planner is in a comparison, so that summaries need no names:
+    #: ``"baseline"`` (a fixed coverage pattern, e.g. a lawnmower), ``"oracle"``
+    #: (plans on knowledge a drone does not have: the ceiling), or ``None``.
+    role: str | None = None
 
     @abstractmethod
     def reset(self, spec: MissionSpec) -> None:

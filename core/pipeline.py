@@ -747,7 +747,11 @@ def _run_locked(
                 bar.skip(len(done))
             # Everything is read and checked: from here on the run writes.
             store.tidy(len(done))
-            store.begin(cfg.to_dict(), digest, novelmap.__version__)
+            roles = {
+                "planner": getattr(loop.planner, "role", None),
+                "novelty": getattr(loop.estimator, "role", None),
+            }
+            store.begin(cfg.to_dict(), digest, novelmap.__version__, roles)
             begun = True
             for mission in range(len(done) + 1, cfg.missions.count + 1):
                 record = loop.run_mission(mission)

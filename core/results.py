@@ -195,14 +195,28 @@ class RunStore:
         info = self.run_info()
         return None if info is None else info["config_hash"]
 
-    def begin(self, config: dict[str, Any], config_hash: str, version: str) -> None:
-        """Record the config this run directory holds; the caller holds the lock."""
+    def begin(
+        self,
+        config: dict[str, Any],
+        config_hash: str,
+        version: str,
+        roles: dict[str, str | None] | None = None,
+    ) -> None:
+        """Record the config this run directory holds; the caller holds the lock.
+
+        ``roles`` (the planner's and the estimator's ``role``) go into run.json,
+        where summaries read them.
+        """
         (self.root / COMPLETE).unlink(missing_ok=True)
         write_text(self.root / CONFIG, yaml.safe_dump(config, sort_keys=False))
-        write_json(
-            self.root / RUN_JSON,
-            {"config_hash": config_hash, "novelmap_version": version, "status": "running"},
-        )
+        info: dict[str, Any] = {
+            "config_hash": config_hash,
+            "novelmap_version": version,
+            "status": "running",
+        }
+        if roles is not None:
+            info["roles"] = roles
+        write_json(self.root / RUN_JSON, info)
 
     def clear(self) -> None:
         """Remove what novelmap wrote here (``--fresh``); the user's own files stay."""

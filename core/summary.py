@@ -11,8 +11,9 @@ Student-t confidence interval over a method's runs; one run has no interval):
   reaches the target (no interpolation between missions). A method reaches
   the target only if every one of its runs does; otherwise the table says in
   how many runs it was reached. **vs best lawnmower**: the method's mean
-  divided by that of the lawnmower method (planner name containing
-  ``lawnmower``) that needs the fewest images; below 1 means fewer images.
+  divided by that of the baseline method (planners whose ``role`` is
+  ``"baseline"``: the lawnmowers among the built-ins) that needs the fewest
+  images; below 1 means fewer images.
 * **AUC**: the area under the piecewise-linear curve of mIoU against labelled
   images, over the range of labelled images *every* complete run of the
   matrix covers (from the largest first-mission count to the smallest
@@ -24,6 +25,7 @@ Student-t confidence interval over a method's runs; one run has no interval):
   ``cell_novelty``) is above that model's beta (record k-1); the share of them
   annotated in mission k (``path.json`` ``collected``), summed over missions.
   **Catch ratio** (vs oracle): a run's share divided by that of the oracle run
+  (a planner whose ``role`` is ``"oracle"``)
   whose config is the same except for the planner (same world, seed,
   estimator, starts and energy), then mean and interval over the method's
   paired runs (runs paired: how many had such an oracle run with a share above
@@ -68,6 +70,8 @@ from novelmap.results import CONFIG, METRICS, RunStore, write_text
 
 CONFIDENCE = 0.95
 ORACLE = "oracle"
+#: Planner roles of run directories from before run.json recorded them.
+LEGACY_ROLES = {"big_lawnmower": "baseline", "small_lawnmower": "baseline", "oracle": "oracle"}
 #: The catch ratio (vs oracle) ipp is meant to reach.
 CATCH_RATIO_GOAL = 0.70
 #: What the tables show where the records predate a field.
@@ -143,6 +147,15 @@ class RunData:
     @property
     def planner(self) -> str:
         return str((self.config.get("planner") or {}).get("name", ""))
+
+    @property
+    def planner_role(self) -> str | None:
+        """The planner's declared ``role`` (run.json); for runs written before roles
+        were recorded, the built-ins' roles by name."""
+        roles = (self.store.run_info() or {}).get("roles")
+        if isinstance(roles, dict) and "planner" in roles:
+            return roles["planner"]
+        return LEGACY_ROLES.get(self.planner)
 
     def path(self, mission: int) -> dict[str, list]:
         """``path.json`` of a committed mission: ``path`` (flown) and ``collected``."""
@@ -496,7 +509,7 @@ def summarize_runs(
     oracle_rates = {
         _config_without_planner(r): _rate(high_novelty_catch(r))
         for r in complete
-        if r.planner == ORACLE
+        if r.planner_role == ORACLE
     }
     summaries = [
         _summarize_method(m, target, missions, span, class_names, oracle_rates) for m in methods
@@ -561,7 +574,6 @@ def _summarize_method(
     totals = [sum(v) for v in revisits if v and all(x is not None for x in v)]
     balances = [class_balance(r.records) for r in runs]
     balances = [b for b in balances if b is not None]
-    planners = {r.planner for r in runs}
     return MethodSummary(
         label=method.label,
         assignment=method.assignment,
@@ -580,8 +592,8 @@ def _summarize_method(
         revisited_total=mean_interval(totals),
         class_share={c: mean_interval([b[0].get(c, 0.0) for b in balances]) for c in class_names},
         class_entropy=mean_interval([b[1] for b in balances]),
-        is_lawnmower=bool(planners) and all("lawnmower" in p for p in planners),
-        is_oracle=planners == {ORACLE},
+        is_lawnmower=bool(runs) and all(r.planner_role == "baseline" for r in runs),
+        is_oracle=bool(runs) and all(r.planner_role == ORACLE for r in runs),
     )
 
 

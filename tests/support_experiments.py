@@ -104,6 +104,7 @@ def write_run(
     collected: Sequence[Sequence[Sequence[int]]] | None = None,
     cell_novelty: Sequence[np.ndarray] | None = None,
     complete: bool = True,
+    roles: dict[str, str | None] | None = None,
 ) -> Path:
     """A run directory as ``run_pipeline`` leaves it, from hand-made records.
 
@@ -112,7 +113,7 @@ def write_run(
     """
     store = RunStore(run_dir)
     store.claim()
-    store.begin(config, _digest(config), "test")
+    store.begin(config, _digest(config), "test", roles)
     for k, record in enumerate(records):
         cells = [list(c) for c in (collected[k] if collected else [])]
         maps = None

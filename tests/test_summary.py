@@ -189,6 +189,40 @@ def test_images_to_target_and_the_best_lawnmower(matrix_dir):
     assert _by_label(high)["planner=small_lawnmower"].vs_best_lawnmower is None
 
 
+def test_baseline_and_oracle_are_roles_not_names(tmp_path):
+    """A third-party sweep that declares ``role = "baseline"`` is the baseline, and
+    a planner named like a lawnmower that declares no role is not one."""
+    runs = []
+    for name, role, mious in [
+        ("zigzag", "baseline", [0.3, 0.5, 0.6]),  # 20 images to 0.5
+        ("lawnmower_lookalike", None, [0.5, 0.6, 0.7]),  # 10 images, but no baseline
+        ("ipp", None, [0.2, 0.4, 0.5]),  # 30 images
+        ("my_oracle", "oracle", [0.5, 0.7, 0.8]),
+    ]:
+        run = f"planner.name={name}__seed=0"
+        write_run(
+            tmp_path / run,
+            _config(name, 0),
+            _records(mious, [10, 20, 30], planner=name),
+            collected=[[(0, 0)], [(1, 0)], [(0, 1)]],
+            cell_novelty=NOVELTY,
+            roles={"planner": role, "novelty": None},
+        )
+        runs.append((run, {"planner.name": name, "seed": 0}))
+    write_matrix(tmp_path, runs)
+    m = _by_label(summarize(tmp_path, target=0.5))
+    assert m["planner=zigzag"].is_lawnmower and not m["planner=lawnmower_lookalike"].is_lawnmower
+    assert m["planner=ipp"].vs_best_lawnmower == pytest.approx(30 / 20)
+    assert m["planner=my_oracle"].is_oracle
+    assert m["planner=ipp"].catch_vs_oracle is not None  # paired with my_oracle
+
+
+def test_runs_without_recorded_roles_fall_back_to_the_built_in_names(matrix_dir):
+    m = _by_label(summarize(matrix_dir, target=0.5))
+    assert m["planner=big_lawnmower"].is_lawnmower and m["planner=small_lawnmower"].is_lawnmower
+    assert m["planner=oracle"].is_oracle and not m["planner=ipp"].is_lawnmower
+
+
 def test_auc_over_the_common_range_of_labelled_images(matrix_dir):
     s = summarize(matrix_dir)
     assert s.auc_range == (10.0, 30.0)  # every run covers 10..30; the small lawnmower reaches 40

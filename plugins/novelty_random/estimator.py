@@ -43,6 +43,8 @@ class RandomParams(BaseModel):
 class RandomNovelty(Configurable, NoveltyEstimator):
     """A fixed smooth random field over the map, independent of the images."""
 
+    role = "control"
+
     Params = RandomParams
 
     def fit(

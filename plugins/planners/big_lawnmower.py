@@ -56,6 +56,8 @@ class BigLawnmowerPlanner(Configurable, GridPlanner):
     saves all but the cell order, which is rebuilt from the rest.
     """
 
+    role = "baseline"
+
     name = "big_lawnmower"
     requires_novelty = False
 

@@ -101,6 +101,8 @@ class OraclePlanner(Configurable, GridPlanner):
     docstring) and ``route_`` (the cells of the current leg still to fly).
     """
 
+    role = "oracle"
+
     name = "oracle"
     requires_novelty = True
     uses_map_novelty = True

@@ -247,6 +247,8 @@ class SmallLawnmowerPlanner(Configurable, GridPlanner):
     and ``tour_pos_`` (index of the current cell in the tour).
     """
 
+    role = "baseline"
+
     name = "small_lawnmower"
     requires_novelty = False
 
