@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import novelmap
 from novelmap.errors import PluginError, UserError
+from novelmap.interfaces import KINDS
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -204,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("plugins", help="list registered plugins and their parameters")
-    p.add_argument("--kind", choices=["world", "segmenter", "novelty", "planner"])
+    p.add_argument("--kind", choices=list(KINDS))
     p.add_argument("--markdown", action="store_true", help="print docs/plugin-params.md")
     p.set_defaults(func=cmd_plugins)
 

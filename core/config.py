@@ -41,6 +41,7 @@ from pydantic import (
 from pydantic.fields import FieldInfo
 
 from novelmap.errors import UserError
+from novelmap.interfaces import KINDS
 from novelmap.registry import Registry, get_registry
 from novelmap.yaml_loading import YamlProblem, cut, load_yaml, show
 
@@ -52,12 +53,8 @@ RESULTS_VERSION = 3
 
 #: The plugin of each section when the config names none.
 DEFAULT_PLUGINS = {"world": "synthetic", "segmenter": "fcn", "novelty": "knn", "planner": "ipp"}
-SECTION_KINDS = {
-    "world": "world",
-    "segmenter": "segmenter",
-    "novelty": "novelty",
-    "planner": "planner",
-}
+#: Each plugin section of a pipeline config and the kind of plugin it names.
+SECTION_KINDS = {kind: kind for kind in KINDS}
 #: A config file is a few kB; a larger file is refused before it is parsed.
 MAX_FILE_BYTES = 2**20
 #: Seeds feed numpy and torch, whose seeds are 32-bit.

@@ -440,4 +440,22 @@ class Planner(ABC):
             raise ValueError(f"{type(self).__name__} keeps no state, but was given {state!r}")
 
 
-KINDS: tuple[str, ...] = ("world", "segmenter", "novelty", "planner")
+@dataclass(frozen=True)
+class PluginKind:
+    """One kind of plugin: the one place that names it (registry, config, CLI use this)."""
+
+    #: As the registry, the config's section and ``novelmap plugins --kind`` say it.
+    name: str
+    #: What its factories build.
+    interface: type
+    #: Its registration hook in ``novelmap.hookspecs``.
+    hook: str
+
+
+PLUGIN_KINDS: tuple[PluginKind, ...] = (
+    PluginKind("world", WorldSource, "novelmap_register_worlds"),
+    PluginKind("segmenter", Segmenter, "novelmap_register_segmenters"),
+    PluginKind("novelty", NoveltyEstimator, "novelmap_register_novelty"),
+    PluginKind("planner", Planner, "novelmap_register_planners"),
+)
+KINDS: tuple[str, ...] = tuple(k.name for k in PLUGIN_KINDS)

@@ -15,7 +15,7 @@ from pydantic import BaseModel
 
 from novelmap import hookspecs
 from novelmap.errors import UserError
-from novelmap.interfaces import KINDS
+from novelmap.interfaces import KINDS, PLUGIN_KINDS
 from novelmap.params import Configurable, NoParams
 
 ENTRY_POINT_GROUP = "novelmap"
@@ -23,12 +23,7 @@ ENTRY_POINT_GROUP = "novelmap"
 DISABLE_AUTOLOAD_ENV = "NOVELMAP_DISABLE_PLUGIN_AUTOLOAD"
 BUILTIN_DISTRIBUTION = "novelmap"
 
-_HOOKS = {
-    "world": "novelmap_register_worlds",
-    "segmenter": "novelmap_register_segmenters",
-    "novelty": "novelmap_register_novelty",
-    "planner": "novelmap_register_planners",
-}
+_HOOKS = {kind.name: kind.hook for kind in PLUGIN_KINDS}
 
 
 @dataclass(frozen=True)
