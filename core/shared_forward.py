@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from novelmap.interfaces import EpochCallback, Segmenter
+from novelmap.interfaces import Segmenter
 
 
 def _memory_key(images: np.ndarray) -> tuple | None:
@@ -75,25 +75,9 @@ class SharedForward(Segmenter):
     def default_layer(self) -> str:  # type: ignore[override]
         return self.inner.default_layer
 
-    def fit(
-        self,
-        images: np.ndarray,
-        labels: np.ndarray,
-        *,
-        n_classes: int,
-        ignore_index: int,
-        seed: int,
-        on_epoch: EpochCallback | None = None,
-    ) -> Segmenter:
+    def fit(self, images: np.ndarray, labels: np.ndarray, **options: Any) -> Segmenter:
         self._clear()
-        self.inner.fit(
-            images,
-            labels,
-            n_classes=n_classes,
-            ignore_index=ignore_index,
-            seed=seed,
-            on_epoch=on_epoch,
-        )
+        self.inner.fit(images, labels, **options)
         return self
 
     def predict_proba(self, images: np.ndarray) -> np.ndarray:

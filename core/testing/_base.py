@@ -77,6 +77,11 @@ class Check:
         return self.name
 
 
+def checks_of(kind: str, *functions: Callable[[PluginUnderTest], None]) -> tuple[Check, ...]:
+    """The checks of ``kind``, each named after its function without ``check_``."""
+    return tuple(Check(kind, f.__name__.removeprefix("check_"), f) for f in functions)
+
+
 def run_check(check: Check, plugin: PluginUnderTest) -> None:
     """Run one check; any failure becomes an ``AssertionError`` naming check and plugin."""
     if check.kind != plugin.kind:

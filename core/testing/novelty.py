@@ -15,7 +15,7 @@ from novelmap.heatmap import cell_novelty
 from novelmap.interfaces import NoveltyEstimator
 from novelmap.plugin_checks import check_heatmaps
 from novelmap.testing import toys
-from novelmap.testing._base import Check, PluginUnderTest, check_get_params
+from novelmap.testing._base import Check, PluginUnderTest, check_get_params, checks_of
 
 SEED = 3
 
@@ -95,15 +95,13 @@ def check_score_before_fit_raises(plugin: PluginUnderTest) -> None:
     )
 
 
-CHECKS: tuple[Check, ...] = tuple(
-    Check("novelty", name, fn)
-    for name, fn in (
-        ("fit_returns_self", check_fit_returns_self),
-        ("score_shape", check_score_shape),
-        ("novel_image_scores_higher", check_novel_image_scores_higher),
-        ("deterministic", check_deterministic),
-        ("batch_independent", check_batch_independent),
-        ("score_before_fit_raises", check_score_before_fit_raises),
-        ("get_params", check_get_params),
-    )
+CHECKS: tuple[Check, ...] = checks_of(
+    "novelty",
+    check_fit_returns_self,
+    check_score_shape,
+    check_novel_image_scores_higher,
+    check_deterministic,
+    check_batch_independent,
+    check_score_before_fit_raises,
+    check_get_params,
 )

@@ -23,7 +23,7 @@ from novelmap.errors import PlannerError
 from novelmap.flight import fly_mission
 from novelmap.grid import manhattan
 from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
-from novelmap.testing._base import Check, PluginUnderTest
+from novelmap.testing._base import Check, PluginUnderTest, checks_of
 from novelmap.testing.flights import (
     Mission,
     Trace,
@@ -296,19 +296,17 @@ def check_memory_read_only(plugin: PluginUnderTest) -> None:
     _given(missions(MAX_SIDE, MAX_ENERGY), test)
 
 
-CHECKS: tuple[Check, ...] = tuple(
-    Check("planner", name, fn)
-    for name, fn in (
-        ("declares_flags", check_declares_flags),
-        ("stays_on_grid", check_stays_on_grid),
-        ("moves_to_neighbours", check_moves_to_neighbours),
-        ("returns_home", check_returns_home),
-        ("respects_energy", check_respects_energy),
-        ("accepted_by_host", check_accepted_by_host),
-        ("deterministic", check_deterministic),
-        ("reset_step_contract", check_reset_step_contract),
-        ("state_dict_round_trip", check_state_dict_round_trip),
-        ("flies_without_novelty", check_flies_without_novelty),
-        ("memory_read_only", check_memory_read_only),
-    )
+CHECKS: tuple[Check, ...] = checks_of(
+    "planner",
+    check_declares_flags,
+    check_stays_on_grid,
+    check_moves_to_neighbours,
+    check_returns_home,
+    check_respects_energy,
+    check_accepted_by_host,
+    check_deterministic,
+    check_reset_step_contract,
+    check_state_dict_round_trip,
+    check_flies_without_novelty,
+    check_memory_read_only,
 )

@@ -17,7 +17,7 @@ import numpy as np
 from novelmap.interfaces import Segmenter
 from novelmap.plugin_checks import check_proba
 from novelmap.testing import toys
-from novelmap.testing._base import Check, PluginUnderTest, check_get_params
+from novelmap.testing._base import Check, PluginUnderTest, check_get_params, checks_of
 
 SEED = 5
 
@@ -141,16 +141,14 @@ def check_predict_before_fit_raises(plugin: PluginUnderTest) -> None:
     )
 
 
-CHECKS: tuple[Check, ...] = tuple(
-    Check("segmenter", name, fn)
-    for name, fn in (
-        ("fit_returns_self", check_fit_returns_self),
-        ("predict_proba", check_predict_proba),
-        ("embed", check_embed),
-        ("predict_and_embed", check_predict_and_embed),
-        ("deterministic", check_deterministic),
-        ("save_load_round_trip", check_save_load_round_trip),
-        ("predict_before_fit_raises", check_predict_before_fit_raises),
-        ("get_params", check_get_params),
-    )
+CHECKS: tuple[Check, ...] = checks_of(
+    "segmenter",
+    check_fit_returns_self,
+    check_predict_proba,
+    check_embed,
+    check_predict_and_embed,
+    check_deterministic,
+    check_save_load_round_trip,
+    check_predict_before_fit_raises,
+    check_get_params,
 )

@@ -10,7 +10,7 @@ import numpy as np
 
 from novelmap.interfaces import MapData, World, WorldInfo, WorldSource
 from novelmap.plugin_checks import check_world as host_check_world
-from novelmap.testing._base import Check, PluginUnderTest
+from novelmap.testing._base import Check, PluginUnderTest, checks_of
 
 
 def _load(plugin: PluginUnderTest) -> tuple[WorldSource, World]:
@@ -74,12 +74,10 @@ def check_load_is_deterministic(plugin: PluginUnderTest) -> None:
         _same_map(getattr(first, role), getattr(second, role), role)
 
 
-CHECKS: tuple[Check, ...] = tuple(
-    Check("world", name, fn)
-    for name, fn in (
-        ("loads", check_loads),
-        ("describe_matches_load", check_describe_matches_load),
-        ("metadata", check_metadata),
-        ("load_is_deterministic", check_load_is_deterministic),
-    )
+CHECKS: tuple[Check, ...] = checks_of(
+    "world",
+    check_loads,
+    check_describe_matches_load,
+    check_metadata,
+    check_load_is_deterministic,
 )
