@@ -140,7 +140,7 @@ def _seed_list(text: str) -> list[int]:
 
 def cmd_novelty_eval(args: argparse.Namespace) -> int:
     from novelmap.config import load_config
-    from novelmap.novelty_eval import (
+    from novelmap.experiments.novelty_eval import (
         evaluate_novelty,
         evaluate_novelty_seeds,
         report_markdown,
@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_serve)
 
-    from novelmap.experiments_cli import add_commands
+    from novelmap.experiments.cli import add_commands
 
     add_commands(sub)  # matrix, summarize, report
     return parser

@@ -9,8 +9,8 @@ import pytest
 from support_experiments import TINY_BASE, fake_run, toy_registry
 
 from novelmap.cli import main
-from novelmap.executors import LocalExecutor
-from novelmap.matrix import parse_matrix, resolve_runs, run_matrix
+from novelmap.experiments.executors import LocalExecutor
+from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
 from novelmap.results import METRICS, RUN_JSON, RunStore
 
 REGISTRY = toy_registry()
@@ -42,7 +42,7 @@ def matrix(pristine, tmp_path):
 @pytest.fixture(autouse=True)
 def toy_worlds(monkeypatch):
     # `novelmap report` loads each run's world through the registry: the toy one here.
-    monkeypatch.setattr("novelmap.report.get_registry", lambda: REGISTRY)
+    monkeypatch.setattr("novelmap.experiments.report.get_registry", lambda: REGISTRY)
 
 
 def snapshot(directory):

@@ -16,7 +16,7 @@ from support_experiments import (
 )
 
 from novelmap.errors import UserError
-from novelmap.executors import (
+from novelmap.experiments.executors import (
     FAILED,
     LocalExecutor,
     RayExecutor,
@@ -27,7 +27,7 @@ from novelmap.executors import (
     threads_per_run,
     worker_env,
 )
-from novelmap.matrix import parse_matrix, resolve_runs, run_matrix
+from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
 from novelmap.results import LOG, RUN_JSON, RunStore
 
 REGISTRY = toy_registry()

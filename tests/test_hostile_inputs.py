@@ -101,14 +101,15 @@ class Ctx:
 
     def faults(self) -> None:
         """Make every ``get_registry`` of novelmap's modules return the fault registry."""
+        # Imported so that their get_registry is patched.
         import novelmap.config
-        import novelmap.experiments_cli
-        import novelmap.matrix
+        import novelmap.experiments.cli
+        import novelmap.experiments.matrix
+        import novelmap.experiments.report
+        import novelmap.experiments.summary
         import novelmap.pipeline
-        import novelmap.preflight
+        import novelmap.preflight  # noqa: F401
         import novelmap.registry as registry_module
-        import novelmap.report
-        import novelmap.summary  # noqa: F401 (imported so that their get_registry is patched)
 
         original = registry_module.get_registry
         fake = sh.fault_registry

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from support_experiments import TINY_BASE, toy_registry
 
 from novelmap.errors import UserError
-from novelmap.matrix import (
+from novelmap.experiments.matrix import (
     check_output,
     dry_run_lines,
     expand,
@@ -229,7 +229,7 @@ def test_names_are_stable_across_python_sessions(tmp_path):
     script = (
         "import sys; sys.path.insert(0, sys.argv[1])\n"
         "from support_experiments import TINY_BASE, toy_registry\n"
-        "from novelmap.matrix import parse_matrix, resolve_runs\n"
+        "from novelmap.experiments.matrix import parse_matrix, resolve_runs\n"
         "m = parse_matrix({'base': TINY_BASE, 'axes': {'novelty.name': ['flow', 'knn'], "
         "'planner.name': ['oracle', 'ipp']}}, output='x')\n"
         "print(' '.join(sorted(r.name for r in resolve_runs(m, toy_registry()))))\n"

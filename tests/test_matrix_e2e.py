@@ -8,7 +8,7 @@ import pytest
 import yaml
 from support_worlds import write_png_header
 
-from novelmap.experiments_cli import add_commands
+from novelmap.experiments.cli import add_commands
 from novelmap.pipeline import run_pipeline
 from novelmap.results import FAILED, LOG, RunStore
 

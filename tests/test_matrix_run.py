@@ -20,9 +20,9 @@ from support_experiments import (
 )
 
 from novelmap.errors import UserError
-from novelmap.executors import FAILED, LocalExecutor
-from novelmap.experiments_cli import add_commands
-from novelmap.matrix import parse_matrix, resolve_runs, run_matrix, run_status
+from novelmap.experiments.cli import add_commands
+from novelmap.experiments.executors import FAILED, LocalExecutor
+from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix, run_status
 from novelmap.results import COMPLETE, RunStore
 
 REGISTRY = toy_registry()
@@ -121,8 +121,8 @@ KILL_SCRIPT = """
 import sys, time
 sys.path.insert(0, sys.argv[1])
 import support_experiments as s
-from novelmap.executors import LocalExecutor
-from novelmap.matrix import parse_matrix, resolve_runs, run_matrix
+from novelmap.experiments.executors import LocalExecutor
+from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
 
 def slow_run(config, run_dir):
     time.sleep(0.3 if config["seed"] == 0 else 60)

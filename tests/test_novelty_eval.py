@@ -10,7 +10,7 @@ from support_segmenters import registry_with_nearest_mean
 
 from novelmap.config import load_config
 from novelmap.errors import UserError
-from novelmap.novelty_eval import evaluate_novelty, evaluate_novelty_seeds, save_report
+from novelmap.experiments.novelty_eval import evaluate_novelty, evaluate_novelty_seeds, save_report
 
 
 @pytest.fixture(scope="module")

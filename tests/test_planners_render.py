@@ -10,7 +10,7 @@ from matplotlib.image import imread
 from support_planners import blob_field, cell_means, fly
 
 from novelmap.errors import UserError
-from novelmap.path_render import plot_path, save_path_png
+from novelmap.experiments.path_render import plot_path, save_path_png
 from novelmap_planners.ipp import IPPPlanner
 
 

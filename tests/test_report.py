@@ -7,10 +7,10 @@ import pytest
 from support_experiments import TINY_BASE, fake_run, toy_registry
 
 from novelmap.errors import UserError
-from novelmap.executors import LocalExecutor
-from novelmap.matrix import parse_matrix, resolve_runs, run_matrix
-from novelmap.report import label_image, method_colours, most_novel_visit, write_report
-from novelmap.summary import RunData
+from novelmap.experiments.executors import LocalExecutor
+from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
+from novelmap.experiments.report import label_image, method_colours, most_novel_visit, write_report
+from novelmap.experiments.summary import RunData
 from novelmap.world_render import class_colours
 
 REGISTRY = toy_registry()

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from support_experiments import record, write_matrix, write_run
 
 from novelmap.errors import UserError
-from novelmap.summary import (
+from novelmap.experiments.summary import (
     class_balance,
     images_to_target,
     markdown_tables,

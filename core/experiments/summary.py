@@ -64,7 +64,7 @@ import numpy as np
 import yaml
 
 from novelmap.errors import DamagedRunError, UserError
-from novelmap.matrix import canonical, read_matrix_json, run_status
+from novelmap.experiments.matrix import canonical, read_matrix_json, run_status
 from novelmap.records import MissionRecord
 from novelmap.results import CONFIG, METRICS, RunStore, write_text
 

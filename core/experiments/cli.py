@@ -26,8 +26,8 @@ EXIT_RUNS_FAILED = 3
 
 
 def cmd_matrix(args: argparse.Namespace) -> int:
-    from novelmap.executors import make_executor
-    from novelmap.matrix import dry_run_lines, load_matrix, resolve_runs, run_matrix
+    from novelmap.experiments.executors import make_executor
+    from novelmap.experiments.matrix import dry_run_lines, load_matrix, resolve_runs, run_matrix
 
     matrix = load_matrix(args.config, output=args.out)
     # Every run's config is validated before anything runs: a typo fails in seconds.
@@ -55,7 +55,7 @@ def warn_left_out(line: str) -> None:
 
 
 def cmd_summarize(args: argparse.Namespace) -> int:
-    from novelmap.summary import summarize, write_summary
+    from novelmap.experiments.summary import summarize, write_summary
 
     summary = summarize(args.matrix_dir, target=args.target, warn=warn_left_out)
     csv_path, md_path = write_summary(summary)
@@ -64,7 +64,7 @@ def cmd_summarize(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from novelmap.report import write_report
+    from novelmap.experiments.report import write_report
 
     report = write_report(
         args.dir, mission=args.mission, out=args.out, target=args.target, warn=warn_left_out

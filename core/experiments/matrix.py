@@ -67,7 +67,7 @@ from typing import Any
 
 from novelmap.config import load_config, read_yaml
 from novelmap.errors import UserError
-from novelmap.executors import Executor, RunFunction, RunOutcome, RunTask, pipeline_run
+from novelmap.experiments.executors import Executor, RunFunction, RunOutcome, RunTask, pipeline_run
 from novelmap.preflight import preflight
 from novelmap.registry import Registry, get_registry
 from novelmap.results import COMPLETE, FAILED, RUN_JSON, RunStore, write_json

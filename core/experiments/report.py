@@ -18,13 +18,13 @@ from loading each run's world through the registry. Written into
 
 The report writes only into its output directory and never changes a file of
 a run. For a matrix, a damaged run (one that does not read back, see
-``novelmap.summary``) is named through ``warn`` and left out, like a run that
+``novelmap.experiments.summary``) is named through ``warn`` and left out, like a run that
 is not complete; a matrix none of whose complete runs reads back, or one run
 directory that is damaged, is a ``UserError`` (``DamagedRunError``) before
 anything is written.
 
 Every map panel is drawn in grid coordinates (cell ``(row, col)`` centred on
-``x = col, y = row``), the convention of ``novelmap.path_render``.
+``x = col, y = row``), the convention of ``novelmap.experiments.path_render``.
 """
 
 from __future__ import annotations
@@ -38,16 +38,9 @@ from typing import Any
 import numpy as np
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid
-from novelmap.heatmap import cell_novelty, heatmap_gradient
-from novelmap.interfaces import Cell
-from novelmap.matrix import MATRIX_JSON, canonical, is_run_dir
-from novelmap.palette import class_palette, colour_lookup, ignore_colour
-from novelmap.path_render import plot_path
-from novelmap.registry import Registry, get_registry
-from novelmap.results import MARKER, RUN_JSON, write_text
-from novelmap.scoring import cell_heatmap
-from novelmap.summary import (
+from novelmap.experiments.matrix import MATRIX_JSON, canonical, is_run_dir
+from novelmap.experiments.path_render import plot_path
+from novelmap.experiments.summary import (
     NOT_AVAILABLE,
     Method,
     RunData,
@@ -61,6 +54,13 @@ from novelmap.summary import (
     revisited_cells,
     summarize_runs,
 )
+from novelmap.grid import Grid
+from novelmap.heatmap import cell_novelty, heatmap_gradient
+from novelmap.interfaces import Cell
+from novelmap.palette import class_palette, colour_lookup, ignore_colour
+from novelmap.registry import Registry, get_registry
+from novelmap.results import MARKER, RUN_JSON, write_text
+from novelmap.scoring import cell_heatmap
 
 #: Maps are block-averaged to at most this many pixels a side before plotting.
 MAX_MAP_PX = 800
@@ -210,7 +210,7 @@ def _curve(
     runs: Sequence[RunData], x_key: str | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Mean curve and its band over ``runs``: x (mission or mean labelled images), mean, low, high."""
-    from novelmap.summary import mean_interval
+    from novelmap.experiments.summary import mean_interval
 
     missions = max(len(r.records) for r in runs)
     xs, mean, low, high = [], [], [], []
