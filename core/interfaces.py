@@ -220,6 +220,20 @@ class Segmenter(ABC):
         alpha and beta on them when the world has no calibration map."""
         return None
 
+    #: The imagery ``pretrain`` wants before mission 1: ``None`` (no pretraining;
+    #: the pipeline never calls it), ``"calibration"`` (the calibration map's grid cells),
+    #: ``"survey"`` (the survey's, for an upper-bound experiment only: that imagery
+    #: does not exist before the missions fly) or ``"own"`` (the segmenter reads
+    #: imagery it was given itself, e.g. a file; ``pretrain`` gets ``None``).
+    pretrain_on: str | None = None
+
+    def pretrain(self, images: np.ndarray | None, *, seed: int) -> None:
+        """Learn from unlabelled ``images`` ``(N, H, W, C)`` before the first ``fit``
+        (self-supervised); the first fresh ``fit`` then starts from what it learnt.
+        Called once per run, before mission 1, never on resume (the checkpoint
+        holds the result). Default: nothing."""
+        return None
+
     def save(self, path: str) -> None:
         """Write a checkpoint to exactly ``path`` that ``load`` reads back without executing code."""
         raise NotImplementedError(f"{type(self).__name__} does not save checkpoints")

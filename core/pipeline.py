@@ -116,6 +116,8 @@ class Learned:
     seconds_refit: float
     evaluation: tuple[dict[str, Any], np.ndarray] | None = None
     seconds_evaluate: float = 0.0
+    #: Time of the segmenter's ``pretrain`` (mission 1 only), None where it did not run.
+    seconds_pretrain: float | None = None
 
 
 def observation_from_heatmap(cell: Cell, energy_left: int, heat: np.ndarray | None) -> Observation:
@@ -124,6 +126,18 @@ def observation_from_heatmap(cell: Cell, energy_left: int, heat: np.ndarray | No
     if heat is None:
         return Observation(cell=cell, energy_left=energy_left)
     return Observation(cell, energy_left, heat, cell_novelty(heat), heatmap_gradient(heat))
+
+
+def pretraining_images(
+    source: str | None, world: World, grid: Grid, calibration_grid: Grid | None
+) -> np.ndarray | None:
+    """The cells a segmenter's ``pretrain`` gets for its ``pretrain_on``: every cell of
+    the calibration map, or of the survey (the flagged upper bound), else None."""
+    if source == "calibration" and world.calibration is not None and calibration_grid is not None:
+        return calibration_grid.stack_images(world.calibration, list(calibration_grid.cells()))
+    if source == "survey":  # an upper bound only: this map is what the missions fly
+        return grid.stack_images(world.survey, list(grid.cells()))
+    return None
 
 
 def load_world(config: PipelineConfig, registry: Registry, plan: RunPlan) -> World:
@@ -187,6 +201,17 @@ class MissionLoop:
         #: What the drone observed so far (``annotated`` is not kept here: it is
         #: the pool, see :meth:`mission_memory`).
         self.memory = MissionMemory.empty(self.grid.shape)
+        # Pretraining (Segmenter.pretrain_on) runs before mission 1's first fit;
+        # a missing calibration map is refused now, before anything is written.
+        wanted = getattr(self.segmenter, "pretrain_on", None)
+        self.pretrain_pending = wanted in ("calibration", "survey", "own")
+        if wanted == "calibration" and (
+            self.world.calibration is None or self.calibration_grid is None
+        ):
+            raise UserError(
+                f"segmenter: pretraining on the calibration map, but the {config.world.name} "
+                "world has none; give it one or choose another pretrain source"
+            )
 
     def _build(self, registry: Registry, kind: str, ref, name: str | None = None):
         spec = registry.get(kind, name or ref.name)
@@ -241,6 +266,7 @@ class MissionLoop:
 
     def load_segmenter(self, checkpoint: Path, damaged: Callable[[str], Exception]) -> None:
         """Load a checkpoint ``save_segmenter`` wrote; ``damaged(problem)`` is the error if refused."""
+        self.pretrain_pending = False  # the checkpoint holds what pretraining learnt
         try:
             with guard(self.label(self.segmenter), "load()"):
                 self.segmenter.load(str(checkpoint))
@@ -411,6 +437,7 @@ class MissionLoop:
         """
         cfg = self.config
         phase = phase or self.progress.phase
+        t_pretrain = self._pretrain(phase) if self.pretrain_pending else None
         t0 = time.perf_counter()
         phase("training")
         with guard(self.label(self.segmenter), "fit()"):
@@ -449,7 +476,21 @@ class MissionLoop:
             phase("evaluating")
             evaluation, _ = self._evaluate(False)
             t_eval = time.perf_counter() - t0
-        return Learned(patch_novelty, calibration_source, t_train, t_refit, evaluation, t_eval)
+        return Learned(
+            patch_novelty, calibration_source, t_train, t_refit, evaluation, t_eval, t_pretrain
+        )
+
+    def _pretrain(self, phase: Callable[[str], None]) -> float:
+        """The segmenter's ``pretrain`` on the imagery it asked for, once per run; seconds."""
+        t0 = time.perf_counter()
+        phase("pretraining")
+        images = pretraining_images(
+            self.segmenter.pretrain_on, self.world, self.grid, self.calibration_grid
+        )
+        with guard(self.label(self.segmenter), "pretrain()"):
+            self.segmenter.pretrain(images, seed=derive_seed(self.config.seed, 0, "segmenter"))
+        self.pretrain_pending = False
+        return time.perf_counter() - t0
 
     def _evaluate(self, with_novelty: bool) -> tuple[tuple[dict, np.ndarray], NoveltyField | None]:
         """mIoU of the segmenter on the evaluation map; with ``with_novelty`` (survey,
@@ -507,6 +548,9 @@ class MissionLoop:
         t_eval = learned.seconds_evaluate
 
         alpha, beta = self.thresholds
+        seconds = {"fly": t_fly, "train": t_train, "refit": t_refit, "evaluate": t_eval}
+        if learned.seconds_pretrain is not None:  # mission 1 with pretraining only
+            seconds["pretrain"] = learned.seconds_pretrain
         record = MissionRecord(
             mission=mission,
             planner=planner_name,
@@ -526,7 +570,7 @@ class MissionLoop:
             alpha=float(alpha),
             beta=float(beta),
             calibration=calibration_source,
-            seconds={"fly": t_fly, "train": t_train, "refit": t_refit, "evaluate": t_eval},
+            seconds=seconds,
         )
         maps = None
         if cfg.output.save_maps:

@@ -35,6 +35,7 @@ from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import LabelledPool
 from novelmap.metrics import aupr, auroc, fpr_at_tpr
+from novelmap.pipeline import pretraining_images
 from novelmap.registry import PluginSpec, Registry, get_registry
 from novelmap.results import json_safe, write_json, write_text
 from novelmap.scoring import score_map
@@ -127,6 +128,17 @@ def evaluate_novelty(
     )
     segmenter = registry.build("segmenter", config.segmenter.name, config.segmenter.params)
     t0 = time.perf_counter()
+    source = getattr(segmenter, "pretrain_on", None)
+    if source is not None:  # as the pipeline does before mission 1
+        if source == "calibration" and world.calibration is None:
+            raise UserError("segmenter: pretraining on the calibration map, but the world has none")
+        cgrid = None
+        if world.calibration is not None:
+            cgrid = Grid.for_map(
+                *world.calibration.shape, cell_size=m.cell_size, border=m.border, margin=m.margin
+            )
+        images = pretraining_images(source, world, grid, cgrid)
+        segmenter.pretrain(images, seed=derive_seed(config.seed, 0, "segmenter"))
     segmenter.fit(
         pool.images,
         pool.labels,

@@ -12,6 +12,8 @@ from novelmap_segmenter_fcn.network import LAYER_NAMES, freeze_boundary
 
 LayerName = Literal[LAYER_NAMES]  # type: ignore[valid-type]
 DeviceName = Literal[DEVICE_NAMES]  # type: ignore[valid-type]
+#: The keyword sources of ``pretrain_source``; anything else must be a raster file.
+PRETRAIN_SOURCES = ("calibration", "survey_upper_bound")
 
 
 class FCNParams(BaseModel):
@@ -46,6 +48,36 @@ class FCNParams(BaseModel):
         ge=0,
         description="with freeze: MiB of frozen-layer outputs kept across fits, per cell and "
         "dihedral variant (0: recompute them every step)",
+    )
+    # -- self-supervised pretraining (novelmap_segmenter_fcn.selfsup) --------
+    pretrain_objective: Literal["none", "contrastive", "masked"] = Field(
+        "none",
+        description="self-supervised objective that trains the encoder on unlabelled imagery "
+        "before mission 1: none, contrastive (SimCLR) or masked (masked-patch reconstruction)",
+    )
+    pretrain_source: str = Field(
+        "calibration",
+        description="imagery to pretrain on: calibration (the calibration map's cells), "
+        "survey_upper_bound (the survey's: an upper bound only, it does not exist before "
+        "flying) or the path of a raster file (cut into pretrain_tile px tiles)",
+    )
+    pretrain_steps: int = Field(300, ge=1, description="pretraining budget in optimiser steps")
+    pretrain_batch_size: int = Field(
+        32, ge=2, description="images per pretraining step (contrastive: pairs of views)"
+    )
+    pretrain_lr: float = Field(1e-3, gt=0, description="pretraining learning rate (Adam)")
+    pretrain_temperature: float = Field(0.2, gt=0, description="contrastive: NT-Xent temperature")
+    pretrain_mask_ratio: float = Field(
+        0.5, gt=0, lt=1, description="masked: share of patches hidden from the encoder"
+    )
+    pretrain_mask_patch: int = Field(16, ge=1, description="masked: side of a hidden patch in px")
+    pretrain_tile: int = Field(
+        128, ge=32, description="a raster file source is cut into tiles of this many px"
+    )
+    pretrain_cache_dir: str | None = Field(
+        "~/.cache/novelmap/pretrain",
+        description="where pretrained encoders are kept, keyed by images, parameters and seed, "
+        "so a matrix pays once; nothing is written elsewhere (null: no cache)",
     )
     # -- training -----------------------------------------------------------
     optimizer: Literal["adam", "sgd"] = Field("adam", description="optimiser")
@@ -95,6 +127,27 @@ class FCNParams(BaseModel):
             what = "is a directory" if os.path.isdir(value) else "does not exist"
             raise ValueError(f"pretrained weights file {value!r} {what}")
         return value
+
+    @field_validator("pretrain_source")
+    @classmethod
+    def _known_source(cls, value: str) -> str:
+        if value in PRETRAIN_SOURCES:
+            return value
+        if not os.path.isfile(os.path.expanduser(value)):
+            raise ValueError(
+                f"expected {' or '.join(PRETRAIN_SOURCES)} or the path of a raster file, "
+                f"got {value!r} (no such file)"
+            )
+        return value
+
+    @model_validator(mode="after")
+    def _pretrain_not_with_pretrained(self) -> FCNParams:
+        if self.pretrain_objective != "none" and self.pretrained is not None:
+            raise ValueError(
+                "pretrain_objective needs pretrained: null (self-supervised pretraining "
+                "starts from the seed, not from VGG-16 weights)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _pretrained_needs_full_width(self) -> FCNParams:

@@ -30,6 +30,15 @@ Pretrained encoder (``pretrained``): a torchvision VGG-16 or VGG-16-BN state
 dict, mapped by hand onto the 13 convolutions at every fresh fit (rules in
 ``novelmap_segmenter_fcn.pretrained``); the head starts from the seed.
 
+Self-supervised pretraining (``pretrain_objective``: ``contrastive`` or
+``masked``): ``pretrain`` trains the encoder on unlabelled images before the
+first fit (``novelmap_segmenter_fcn.selfsup``; the pipeline hands it the
+calibration map's cells). Every fresh fit then starts its encoder from the
+result (the head from the seed) and normalises with the *pretraining
+images'* band statistics, not the pool's, so the encoder sees inputs scaled as
+it learnt them. Without warm start the result is also stored in each
+checkpoint, so that a resumed run's fresh fits start from it too.
+
 Frozen encoder (``freeze``: ``encoder`` or ``up_to:LAYER``): the frozen
 stages get ``requires_grad = False``, stay out of the optimiser and in eval
 mode (their batch norm keeps its running statistics). Their outputs for each
@@ -79,6 +88,15 @@ from novelmap_segmenter_fcn.network import (
 )
 from novelmap_segmenter_fcn.params import FCNParams
 from novelmap_segmenter_fcn.pretrained import load_into, map_encoder, read_head, read_state_dict
+from novelmap_segmenter_fcn.selfsup import (
+    cache_key,
+    cache_path,
+    encoder_state,
+    pretrain_encoder,
+    read_cached,
+    read_tiles,
+    write_cached,
+)
 from novelmap_segmenter_fcn.training import (
     apply_symmetry,
     augment_batch,
@@ -121,6 +139,13 @@ class FCNSegmenter(Configurable, Segmenter):
     def _after_init(self) -> None:
         # The interface's name for the layer embed() uses by default.
         self.default_layer = self.embedding_layer
+        # What the pipeline hands pretrain() before mission 1 (Segmenter.pretrain_on).
+        if self.pretrain_objective == "none":
+            self.pretrain_on = None
+        else:
+            self.pretrain_on = {"calibration": "calibration", "survey_upper_bound": "survey"}.get(
+                self.pretrain_source, "own"
+            )
         # An explicit device this machine lacks is refused when the plugin is built.
         resolve_device(self.device, "fcn segmenter")
 
@@ -161,6 +186,83 @@ class FCNSegmenter(Configurable, Segmenter):
         del state, net
         self.pretrained_encoder_ = (key, mapped)
         return mapped
+
+    # -- self-supervised pretraining ------------------------------------------
+    def pretrain(self, images: np.ndarray | None, *, seed: int) -> None:
+        """Train the encoder on unlabelled ``images`` with ``pretrain_objective``
+        (``novelmap_segmenter_fcn.selfsup``); every later fresh ``fit`` starts its
+        encoder from the result and normalises with the pretraining images' band
+        statistics. ``images`` is ``None`` for a raster-file ``pretrain_source``
+        (read and cut into ``pretrain_tile`` px tiles here). A result in
+        ``pretrain_cache_dir`` under the same key is loaded instead of trained.
+        Sets ``pretrain_info_``: ``cached``, ``steps``, ``loss`` (one per step),
+        ``objective``, ``source``, ``images``, ``file``."""
+        if self.pretrain_objective == "none":
+            return
+        if images is None:
+            if self.pretrain_on != "own":
+                raise UserError(
+                    f"FCNSegmenter.pretrain: no images given for pretrain_source "
+                    f"{self.pretrain_source!r}"
+                )
+            images = read_tiles(self.pretrain_source, self.pretrain_tile)
+        images = check_images(images, "FCNSegmenter.pretrain")
+        device = resolve_device(self.device, "fcn segmenter")
+        params, arch = self.get_params(), self._architecture()
+        bands = int(images.shape[3])
+        path = None
+        if self.pretrain_cache_dir is not None:
+            key = cache_key(images, params, arch, seed, device.type)
+            path = cache_path(self.pretrain_cache_dir, key)
+        payload = read_cached(path) if path is not None else None
+        expected = {
+            k: v.shape
+            for k, v in empty_fcn8s(bands, 2, **arch).state_dict().items()
+            if k.startswith("stages.")
+        }
+        if payload is not None and {k: v.shape for k, v in payload["encoder"].items()} != expected:
+            payload = None  # not this network's encoder: train again
+        cached = payload is not None
+        if payload is None:
+            generator = torch.Generator().manual_seed(int(seed))
+            mean, std = band_statistics(images)
+            with torch_runtime(self.threads, deterministic=True), _quiet_on(device):
+                net = build_fcn8s(bands, 2, generator, **arch)
+                net.to(device, memory_format=torch.channels_last)
+                x = pad_to_multiple(to_network_input(images, mean, std), OUTPUT_STRIDE)
+                losses = pretrain_encoder(net, x, params=params, generator=generator, device=device)
+            payload = {
+                "encoder": encoder_state(net),
+                "band_mean": torch.from_numpy(mean),
+                "band_std": torch.from_numpy(std),
+                "loss": losses,
+            }
+            if path is not None:
+                write_cached(path, payload)
+        self.pretrain_state_ = {
+            "encoder": payload["encoder"],
+            "band_mean": payload["band_mean"].numpy().astype(np.float32),
+            "band_std": payload["band_std"].numpy().astype(np.float32),
+        }
+        self.pretrain_info_ = {
+            "cached": cached,
+            "steps": len(payload["loss"]),
+            "loss": [float(v) for v in payload["loss"]],
+            "objective": self.pretrain_objective,
+            "source": self.pretrain_source,
+            "images": len(images),
+            "file": None if path is None else str(path),
+        }
+
+    def _pretrained_state(self, bands: int) -> dict | None:
+        """``pretrain``'s encoder and statistics, checked against the pool's band count."""
+        state = getattr(self, "pretrain_state_", None)
+        if state is not None and len(state["band_mean"]) != bands:
+            raise UserError(
+                f"FCNSegmenter.fit: pretrained on images of {len(state['band_mean'])} bands, "
+                f"the pool has {bands}"
+            )
+        return state
 
     # -- training -----------------------------------------------------------
     def fit(
@@ -209,12 +311,19 @@ class FCNSegmenter(Configurable, Segmenter):
         pretrained = None
         if self.pretrained is not None and not warm:
             pretrained = self._pretrained_encoder(images.shape[3])
+        selfsup = None if warm else self._pretrained_state(images.shape[3])
+        if selfsup is not None:
+            pretrained = selfsup["encoder"]
         with torch_runtime(self.threads, deterministic=True), _quiet_on(device):
             if not warm:
                 keep_statistics = (
                     boundary is not None and self.is_fitted and self.in_channels_ == images.shape[3]
                 )
-                if not keep_statistics:
+                if selfsup is not None:
+                    # The encoder learnt on inputs normalised with these: keep them.
+                    self.band_mean_ = selfsup["band_mean"].copy()
+                    self.band_std_ = selfsup["band_std"].copy()
+                elif not keep_statistics:
                     self.band_mean_, self.band_std_ = band_statistics(images)
                 self.network_ = build_fcn8s(
                     images.shape[3], n_classes, generator, **self._architecture()
@@ -612,6 +721,14 @@ class FCNSegmenter(Configurable, Segmenter):
             "best_epoch": getattr(self, "best_epoch_", None),
             "state_dict": _on_cpu(net.state_dict()),
         }
+        state = getattr(self, "pretrain_state_", None)
+        if state is not None and not self.warm_start:
+            # Every fresh fit starts from it again; a resumed run has no other copy.
+            payload["pretrain"] = {
+                "encoder": state["encoder"],
+                "band_mean": torch.from_numpy(state["band_mean"]),
+                "band_std": torch.from_numpy(state["band_std"]),
+            }
         torch.save(payload, os.fspath(path))
 
     def load(self, path: str) -> FCNSegmenter:
@@ -640,6 +757,13 @@ class FCNSegmenter(Configurable, Segmenter):
                 net.load_state_dict(payload["state_dict"])
             except (RuntimeError, TypeError, ValueError) as exc:
                 problem = f"weights do not fit the network: {type(exc).__name__}"
+        selfsup = fields["pretrain"]
+        if problem is None and selfsup is not None:
+            want = {
+                k: tuple(v.shape) for k, v in net.state_dict().items() if k.startswith("stages.")
+            }
+            if {k: tuple(v.shape) for k, v in selfsup["encoder"].items()} != want:
+                problem = "pretrain entry holds another network's encoder"
         if problem is not None:
             raise _not_a_checkpoint(path, problem)
         net.eval()
@@ -655,6 +779,7 @@ class FCNSegmenter(Configurable, Segmenter):
         self.history_ = fields["history"]
         self.best_epoch_ = fields["best_epoch"]
         self.val_indices_ = None  # the checkpoint does not record the split
+        self.pretrain_state_ = fields["pretrain"]
         return self
 
     def held_out(self) -> np.ndarray | None:
@@ -796,12 +921,35 @@ def _checkpoint_fields(payload: object, path: str) -> dict:
         raise _not_a_checkpoint(path, "history or best_epoch of another layout")
     return {
         "architecture": arch,
+        "pretrain": _pretrain_entry(payload.get("pretrain"), payload["in_channels"], path),
         "in_channels": payload["in_channels"],
         "n_classes": payload["n_classes"],
         "ignore_index": payload["ignore_index"],
         "history": history,
         "best_epoch": best,
         **stats,
+    }
+
+
+def _pretrain_entry(entry: object, bands: int, path: str) -> dict | None:
+    """The optional ``pretrain`` entry ``save`` writes without warm start, checked."""
+    if entry is None:
+        return None
+    ok = (
+        isinstance(entry, dict)
+        and isinstance(entry.get("encoder"), dict)
+        and all(isinstance(v, torch.Tensor) for v in entry["encoder"].values())
+        and all(
+            isinstance(entry.get(k), torch.Tensor) and tuple(entry[k].shape) == (bands,)
+            for k in ("band_mean", "band_std")
+        )
+    )
+    if not ok:
+        raise _not_a_checkpoint(path, "pretrain entry of another layout")
+    return {
+        "encoder": entry["encoder"],
+        "band_mean": entry["band_mean"].to(torch.float32).numpy(),
+        "band_std": entry["band_std"].to(torch.float32).numpy(),
     }
 
 
