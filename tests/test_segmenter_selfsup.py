@@ -137,6 +137,16 @@ def test_a_raster_file_is_a_source(tmp_path):
     assert seg.pretrain_on == "own"
     seg.pretrain(None, seed=0)
     assert seg.pretrain_info_["images"] == 2 * 3
+    from novelmap_segmenter_fcn.selfsup import read_tiles
+
+    tiles = read_tiles(str(tmp_path / "site.png"), 32)
+    bgr = cv2.imread(str(tmp_path / "site.png"))
+    assert tiles.shape == (6, 32, 32, 3)
+    # Tile (row 0, col 1) in RGB order, scaled by 255.
+    np.testing.assert_array_equal(tiles[1], bgr[:32, 32:64, ::-1] / np.float32(255))
+    (tmp_path / "text.png").write_text("not an image")
+    with pytest.raises(UserError, match="not an 8- or 16-bit image file"):
+        read_tiles(str(tmp_path / "text.png"), 32)
 
 
 def test_sources_and_objectives_say_what_is_wrong_in_one_line(tmp_path):

@@ -59,7 +59,7 @@ class FCNParams(BaseModel):
         "calibration",
         description="imagery to pretrain on: calibration (the calibration map's cells), "
         "survey_upper_bound (the survey's: an upper bound only, it does not exist before "
-        "flying) or the path of a raster file (cut into pretrain_tile px tiles)",
+        "flying) or the path of an 8- or 16-bit PNG, JPEG or TIFF (cut into pretrain_tile px tiles)",
     )
     pretrain_steps: int = Field(300, ge=1, description="pretraining budget in optimiser steps")
     pretrain_batch_size: int = Field(

@@ -268,13 +268,21 @@ def write_cached(path: Path, payload: dict) -> None:
 
 # -- a raster file as the source ------------------------------------------------------
 def read_tiles(path: str, tile: int) -> np.ndarray:
-    """A raster file (any format the worlds read) scaled by its dtype to [0, 1] and
-    cut into ``(N, tile, tile, C)`` tiles, the remainder at the border dropped."""
-    from novelmap_worlds.raster import as_bands, fit_scaling, read_raster
+    """An 8- or 16-bit image file OpenCV reads (PNG, JPEG, TIFF), scaled by its dtype to
+    [0, 1], bands in file order (RGB, not OpenCV's BGR), cut into ``(N, tile, tile, C)``
+    tiles, the remainder at the border dropped. Read here, not through the worlds'
+    readers: plugins do not import each other."""
+    import cv2
 
     where = "fcn pretrain_source"
-    image = as_bands(read_raster(os.path.expanduser(path), where))
-    image = fit_scaling(image, "dtype", where).apply(image)
+    data = cv2.imread(os.path.expanduser(path), cv2.IMREAD_UNCHANGED)
+    if data is None or data.dtype not in (np.uint8, np.uint16):
+        raise UserError(f"{where}: {path} is not an 8- or 16-bit image file OpenCV can read")
+    if data.ndim == 2:
+        data = data[..., None]
+    elif data.shape[2] in (3, 4):
+        data = data[..., [2, 1, 0, *range(3, data.shape[2])]]  # BGR(A) -> RGB(A)
+    image = data.astype(np.float32) / np.iinfo(data.dtype).max
     rows, cols = image.shape[0] // tile, image.shape[1] // tile
     if rows < 1 or cols < 1:
         raise UserError(
