@@ -84,3 +84,27 @@ def test_the_experiments_still_import():
         [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300
     )
     assert out.returncode == 0, out.stderr[-3000:]
+
+
+def test_plugins_never_import_each_other():
+    """Each built-in plugin imports only the kernel and its own package."""
+    import ast
+    import tomllib
+
+    root = Path(__file__).parents[1]
+    dirs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    plugins = {name: root / folder for name, folder in dirs.items() if name != "novelmap"}
+    found = []
+    for name, folder in plugins.items():
+        for path in folder.rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                modules = []
+                if isinstance(node, ast.Import):
+                    modules = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                    modules = [node.module]
+                for module in modules:
+                    top = module.split(".")[0]
+                    if top in plugins and top != name:
+                        found.append(f"{path.relative_to(root)} imports {module}")
+    assert found == []
