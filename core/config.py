@@ -277,34 +277,53 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict[str, Any]:
-    """Apply ``path.to.key=value`` overrides; values are parsed as YAML (``3``, ``true``, ``[1, 2]``).
+def apply_overrides(
+    data: dict[str, Any], overrides: list[str] | tuple[str, ...] | collections.abc.Mapping
+) -> dict[str, Any]:
+    """A copy of ``data`` with dotted-path overrides applied, in order.
 
-    A value that is not valid YAML stays the plain string; duplicate keys, alias
-    bombs and the like in a value are refused exactly as in a file.
+    ``overrides`` is either ``--set`` items, ``path.to.key=value``, whose values are
+    parsed as YAML (``3``, ``true``, ``[1, 2]``), or a mapping of dotted paths to
+    values that are used as they are (a matrix's ``set`` and run assignments).
+    A ``--set`` value that is not valid YAML stays the plain string; duplicate
+    keys, alias bombs and the like in a value are refused exactly as in a file.
+    Sections missing on the way are created; a path through a value that is not
+    a section is an error naming the override and the value in the way.
     """
     data = copy.deepcopy(data)
-    for item in overrides:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.strip() or any(not p for p in key.split(".")):
-            raise UserError(f"--set {show(item)}: expected path.to.key=value")
-        try:
-            value = load_yaml(raw) if raw.strip() else ""
-        except YamlProblem as exc:
-            if not exc.message.startswith("YAML syntax error"):
-                raise UserError(f"--set {show(item)}: {exc.message}") from None
-            value = raw
+    if isinstance(overrides, collections.abc.Mapping):
+        items = [(str(k), copy.deepcopy(v), cut(str(k))) for k, v in overrides.items()]
+    else:
+        items = [_parse_override(item) for item in overrides]
+    for key, value, where in items:
+        parts = key.split(".")
+        if any(not p for p in parts):
+            raise UserError(f"{where}: expected a dotted path such as planner.name")
         node = data
-        parts = key.strip().split(".")
-        for part in parts[:-1]:
+        for i, part in enumerate(parts[:-1]):
             child = node.get(part)
             if child is None:
                 child = node[part] = {}
             elif not isinstance(child, dict):
-                raise UserError(f"--set {show(item)}: {show(part)} is not a section")
+                raise UserError(f"{where}: {show('.'.join(parts[: i + 1]))} is not a section")
             node = child
         node[parts[-1]] = value
     return data
+
+
+def _parse_override(item: str) -> tuple[str, Any, str]:
+    """``(path, value, where)`` of one ``--set path.to.key=value`` item."""
+    where = f"--set {show(item)}"
+    key, sep, raw = item.partition("=")
+    if not sep or not key.strip() or any(not p for p in key.split(".")):
+        raise UserError(f"{where}: expected path.to.key=value")
+    try:
+        value = load_yaml(raw) if raw.strip() else ""
+    except YamlProblem as exc:
+        if not exc.message.startswith("YAML syntax error"):
+            raise UserError(f"{where}: {exc.message}") from None
+        value = raw
+    return key.strip(), value, where
 
 
 def load_config(
@@ -329,10 +348,8 @@ def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
         # A section that sets only params (say, from --set) keeps the default plugin.
         if isinstance(data.get(section), dict) and "name" not in data[section]:
             data[section] = {"name": name, **data[section]}
-    config, errors = _validate(PipelineConfig, data)
-    if errors:
-        raise UserError(*errors)
-    assert config is not None
+    config: PipelineConfig = validate_model(PipelineConfig, data)
+    errors: list[str] = []
     for section, kind in SECTION_KINDS.items():
         ref: PluginRef = getattr(config, section)
         try:
@@ -341,12 +358,13 @@ def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
         except UserError as exc:
             errors.extend(exc.lines)
             continue
-        params, problems = _validate(spec.params, ref.params, prefix=(section, "params"))
-        if problems:
-            errors.extend(problems)
-        else:
-            ref.params = params.model_dump(mode="json")
-            ref._set_params = params.model_dump(mode="json", exclude_defaults=True)
+        try:
+            params = validate_model(spec.params, ref.params, prefix=(section, "params"))
+        except UserError as exc:
+            errors.extend(exc.lines)
+            continue
+        ref.params = params.model_dump(mode="json")
+        ref._set_params = params.model_dump(mode="json", exclude_defaults=True)
     try:
         registry.get(
             "planner", cut(config.missions.bootstrap_planner), where="missions.bootstrap_planner"
@@ -367,27 +385,13 @@ def validate_model(
 ) -> Any:
     """``model`` validated from ``data`` exactly as the config validates plugin params
     (booleans and NaN refused where numbers go); a ``UserError`` with one
-    ``prefix.key: what is wrong`` line per problem. ``unknown`` names an unknown
-    key in the message (default: "parameter" under a ``params`` prefix, else "key")."""
-    instance, lines = _validate(model, data, prefix, unknown=unknown)
-    if lines:
-        raise UserError(*lines)
-    return instance
-
-
-def _validate(
-    model: type[BaseModel],
-    data: Any,
-    prefix: tuple[str, ...] = (),
-    *,
-    unknown: str | None = None,
-) -> tuple[Any, list[str]]:
-    """``(instance, [])`` or ``(None, lines)``: pydantic's errors plus the refused booleans."""
+    ``prefix.key: what is wrong`` line per problem: pydantic's errors and the
+    refused booleans. ``unknown`` names an unknown key in the message (default:
+    "parameter" under a ``params`` prefix, else "key")."""
     lines = [f"{_path(prefix + loc)}: {msg}" for loc, msg in _boolean_problems(model, data)]
     try:
         instance = model.model_validate(data)
     except ValidationError as exc:
-        instance = None
         taken = [line.split(": ", 1)[0] for line in lines]
         for line in format_errors(exc, model, prefix=prefix, unknown=unknown):
             head = line.split(": ", 1)[0]
@@ -395,7 +399,9 @@ def _validate(
             # wrong at that place (or in the field around it) is the same problem.
             if not any(h == head or h.startswith(head + ".") for h in taken):
                 lines.append(line)
-    return (None, lines) if lines else (instance, [])
+    if lines:
+        raise UserError(*lines)
+    return instance
 
 
 # -- booleans are not numbers --------------------------------------------------------

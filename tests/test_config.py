@@ -129,6 +129,27 @@ def test_malformed_override(item):
 def test_override_through_a_value_is_refused():
     with pytest.raises(UserError, match="'seed' is not a section"):
         apply_overrides({"seed": 1}, ["seed.x=2"])
+    with pytest.raises(UserError) as err:
+        apply_overrides({"planner": {"params": 3}}, ["planner.params.x.y=1"])
+    assert err.value.lines == ("--set 'planner.params.x.y=1': 'planner.params' is not a section",)
+
+
+def test_overrides_from_a_mapping_take_their_values_as_they_are():
+    # A matrix's set and run assignments: values are YAML already, never parsed again.
+    base = {"planner": {"params": {"gain": 1}}, "seed": 1}
+    params = {"memory_prior": False}
+    data = apply_overrides(base, {"planner.params": params, "missions.count": "3", "seed": 2})
+    assert data == {
+        "planner": {"params": {"memory_prior": False}},
+        "missions": {"count": "3"},
+        "seed": 2,
+    }
+    assert base["seed"] == 1 and data["planner"]["params"] is not params  # copies
+    with pytest.raises(UserError) as err:
+        apply_overrides({"seed": 0}, {"seed.value": 1})
+    assert err.value.lines == ("seed.value: 'seed' is not a section",)
+    with pytest.raises(UserError, match=r"^a\.\.b: expected a dotted path such as planner.name$"):
+        apply_overrides({}, {"a..b": 1})
 
 
 def test_config_hash_ignores_the_output_section():

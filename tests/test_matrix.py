@@ -78,6 +78,30 @@ def test_exclude_names_axes_and_their_values(tmp_path):
     )
 
 
+def test_null_keys_are_their_defaults_and_a_blank_output_is_refused(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text("description:\nbase:\nset:\naxes:\nexclude:\ninclude:\noutput:\n")
+    matrix = load_matrix(path)
+    assert matrix.base == matrix.axes == matrix.common == {}
+    assert matrix.exclude == matrix.include == []
+    assert (matrix.description, matrix.output) == ("", Path("runs/m"))
+    path.write_text("output: ' '\n")  # would be the working directory
+    with pytest.raises(UserError) as err:
+        load_matrix(path)
+    assert err.value.lines == (f"{path}: output: expected a directory path, got ' '",)
+
+
+def test_problems_are_listed_in_the_order_of_the_file(tmp_path):
+    with pytest.raises(UserError) as err:
+        parse_matrix({"output": 3, "axis": 1, "exclude": [{}], "description": 2})
+    assert err.value.lines == (
+        "output: expected a directory path, got 3",
+        "axis: unknown matrix key; did you mean 'axes'?",
+        "exclude[0]: expected a non-empty mapping of config paths to values, got {}",
+        "description: expected a string, got 2",
+    )
+
+
 def test_base_path_is_relative_to_the_matrix_file(tmp_path):
     (tmp_path / "pipelines").mkdir()
     (tmp_path / "pipelines" / "p.yaml").write_text("seed: 7\n")
@@ -279,7 +303,7 @@ def test_every_config_is_validated_before_running_and_shared_problems_are_groupe
 def test_an_axis_into_a_scalar_is_an_error(tmp_path):
     m = parse_matrix({"base": {"seed": 0}, "axes": {"seed.value": [1]}}, output=tmp_path)
     with pytest.raises(
-        UserError, match=r"seed.value: seed is 0, not a section \(run seed.value=1\)"
+        UserError, match=r"^seed.value: 'seed' is not a section \(run seed.value=1\)$"
     ):
         resolve_runs(m, REGISTRY)
 
@@ -313,13 +337,31 @@ def test_dry_run_lists_every_run_directory(tmp_path):
 EXAMPLES = Path(__file__).parent.parent / "examples" / "matrices"
 
 
-@pytest.mark.parametrize(
-    ("name", "count"),
-    [("paper", 15), ("ablation", 40), ("memory", 85), ("budget", 25), ("dubai-memory", 51)],
-)
+# Every committed matrix, with its run count and directory (two write into the matrix
+# they extend).
+EXAMPLE_COUNTS = {
+    "ablation": 40,
+    "ablation-3seeds": 24,
+    "budget": 25,
+    "default-5seeds": 5,
+    "dubai-diagnosis": 18,
+    "dubai-memory": 51,
+    "memory": 85,
+    "paper": 15,
+    "paper-3seeds": 9,
+}
+EXAMPLE_OUTPUTS = {"ablation-3seeds": "runs/ablation", "paper-3seeds": "runs/paper"}
+
+
+def test_every_example_matrix_is_listed():
+    assert sorted(p.stem for p in EXAMPLES.glob("*.yaml")) == sorted(EXAMPLE_COUNTS)
+
+
+@pytest.mark.parametrize(("name", "count"), sorted(EXAMPLE_COUNTS.items()))
 def test_example_matrices_expand(name, count):
     matrix = load_matrix(EXAMPLES / f"{name}.yaml")
-    assert len(expand(matrix)) == count and matrix.output == Path(f"runs/{name}")
+    assert len(expand(matrix)) == count
+    assert matrix.output == Path(EXAMPLE_OUTPUTS.get(name, f"runs/{name}"))
     assert matrix.description
 
 

@@ -1,0 +1,166 @@
+"""From a checked :class:`~novelmap.experiments.matrix_spec.Matrix` to its runs.
+
+:func:`expand` gives the assignments (axes, then exclude, then include; the
+semantics of GitHub Actions' ``strategy.matrix``, ``docs/matrix.md``);
+:func:`resolve_runs` turns each into a validated pipeline config
+(base, then ``set``, then the assignment, through
+:func:`novelmap.config.apply_overrides`) and a :class:`RunSpec` named by
+:func:`run_name`.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from novelmap.config import apply_overrides, load_config
+from novelmap.errors import UserError
+from novelmap.experiments.executors import RunTask
+from novelmap.experiments.matrix_spec import Matrix, canonical
+from novelmap.preflight import preflight
+from novelmap.registry import Registry, get_registry
+
+# Characters kept in directory names: portable on every common file system.
+_UNSAFE_RE = re.compile(r"[^A-Za-z0-9._+=-]+")
+_VALUE_CHARS = 40
+_NAME_CHARS = 200
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a matrix: its assignment, resolved config and directory."""
+
+    name: str
+    assignment: dict[str, Any]
+    config: dict[str, Any]
+    config_hash: str
+    run_dir: Path
+
+    def task(self) -> RunTask:
+        # Absolute: a worker (a Ray one especially) need not share our working directory.
+        return RunTask(name=self.name, config=self.config, run_dir=str(self.run_dir.absolute()))
+
+
+def _excluded(
+    assignment: dict[str, Any], entry: dict[str, Any], axes: dict[str, list[Any]]
+) -> bool:
+    for key, wanted in entry.items():
+        have = canonical(assignment[key])
+        if canonical(wanted) == have:
+            continue
+        is_axis_value = canonical(wanted) in {canonical(v) for v in axes[key]}
+        if (
+            isinstance(wanted, list)
+            and not is_axis_value
+            and have in {canonical(w) for w in wanted}
+        ):
+            continue
+        return False
+    return True
+
+
+def expand(matrix: Matrix) -> list[dict[str, Any]]:
+    """The matrix's assignments (dotted path -> value), in expansion order.
+
+    1. The axes' cartesian product, the first axis varying slowest.
+    2. Every combination matching an ``exclude`` entry is removed: for each key
+       of the entry, the value is equal or, where the entry gives a list that
+       is not itself a value of the axis, one of its items.
+    3. Each ``include`` entry, in order, is merged into every combination whose
+       axis values it does not contradict (a later include may overwrite keys an
+       earlier one added, never an axis value); an entry merged nowhere is a
+       combination of its own, which later includes do not extend.
+    """
+    keys = list(matrix.axes)
+    combos = [
+        dict(zip(keys, values, strict=True)) for values in itertools.product(*matrix.axes.values())
+    ]
+    combos = [c for c in combos if not any(_excluded(c, e, matrix.axes) for e in matrix.exclude)]
+    added: list[dict[str, Any]] = []
+    for entry in matrix.include:
+        merged = False
+        for combo in combos:
+            # Only the axis values of a combination are fixed; keys an earlier
+            # include added may be overwritten.
+            if all(
+                k not in matrix.axes or canonical(combo[k]) == canonical(v)
+                for k, v in entry.items()
+            ):
+                combo.update(copy.deepcopy(entry))
+                merged = True
+        if not merged:
+            added.append(copy.deepcopy(entry))
+    combos.extend(added)
+    return combos
+
+
+def run_name(assignment: dict[str, Any], config_hash: str) -> str:
+    """Directory name of a run: ``key=value`` pairs (keys sorted) and the config hash.
+
+    Values are written as text (strings as they are, everything else as
+    compact JSON) and reduced to characters that are safe on every common file
+    system; ``__`` only ever separates pairs. Long values and long names are
+    cut, which is harmless because the hash alone already identifies the run.
+    """
+    parts = []
+    for key in sorted(assignment):
+        value = assignment[key]
+        text = value if isinstance(value, str) else canonical(value)
+        slug = _UNSAFE_RE.sub("-", text).strip("-")
+        slug = re.sub("_{2,}", "_", slug)[:_VALUE_CHARS] or "-"
+        parts.append(f"{key}={slug}")
+    head = "__".join(parts)[: _NAME_CHARS - len(config_hash) - 2].rstrip("_")
+    return f"{head}__{config_hash}" if head else config_hash
+
+
+def _label(assignment: dict[str, Any]) -> str:
+    """The name part of a run before its config (and so its hash) is known."""
+    return run_name(assignment, "").removesuffix("__") or "the base config"
+
+
+def resolve_runs(matrix: Matrix, registry: Registry | None = None) -> list[RunSpec]:
+    """Every run of the matrix with its config validated; all problems in one ``UserError``.
+
+    A problem shared by many runs (a typo in ``base``) is reported once, with
+    the number of runs it affects.
+    """
+    runs: list[RunSpec] = []
+    problems: dict[str, list[str]] = {}
+    for assignment in expand(matrix):
+        try:
+            # An include key that ``set`` also gives wins where the entry is merged.
+            data = apply_overrides(matrix.base, {**matrix.common, **assignment})
+            config = load_config(data, registry=registry)
+            # What a run would reject after minutes of training is found now, for every run.
+            preflight(config, registry or get_registry())
+        except UserError as exc:
+            label = _label(assignment)
+            for line in exc.lines:
+                problems.setdefault(line, []).append(label)
+            continue
+        digest = config.config_hash()
+        name = run_name(assignment, digest)
+        config.output.dir = str(matrix.output / name)
+        runs.append(RunSpec(name, assignment, config.to_dict(), digest, matrix.output / name))
+    if problems:
+        lines = []
+        for line, labels in problems.items():
+            where = labels[0] if len(labels) == 1 else f"{len(labels)} runs, e.g. {labels[0]}"
+            lines.append(f"{line} (run {where})" if len(labels) == 1 else f"{line} ({where})")
+        raise UserError(*lines)
+    seen: dict[str, str] = {}
+    for run in runs:
+        if run.config_hash in seen:
+            raise UserError(
+                f"runs {seen[run.config_hash]} and {run.name} resolve to the same config; "
+                "remove the duplicate from axes or include"
+            )
+        seen[run.config_hash] = run.name
+    return runs
+
+
+__all__ = ["RunSpec", "expand", "resolve_runs", "run_name"]
