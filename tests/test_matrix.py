@@ -346,6 +346,7 @@ EXAMPLE_COUNTS = {
     "default-5seeds": 5,
     "dubai-diagnosis": 18,
     "dubai-memory": 51,
+    "dubai-memory-core": 33,
     "memory": 85,
     "paper": 15,
     "paper-3seeds": 9,
