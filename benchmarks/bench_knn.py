@@ -24,12 +24,11 @@ from __future__ import annotations
 
 import math
 import statistics
-import time
 
 import faiss  # noqa: F401  (imported before run.py sets the thread counts)
 import numpy as np
 import torch
-from common import ratio, timed, timed_once
+from common import ratio, spread, timed, timed_once
 
 from novelmap.embedding import embed_patches
 from novelmap.grid import Grid
@@ -158,14 +157,9 @@ def _approx(index, queries, exact, exact_fn, repeats, build_s) -> dict:
     ann, ref = [], []
     for _ in range(max(1, repeats)):
         for fn, times in ((lambda: index.search(cell, k), ann), (exact_fn, ref)):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
+            times.append(timed_once(fn)[1])
     return {
-        "median_s": statistics.median(ann),
-        "min_s": min(ann),
-        "max_s": max(ann),
-        "repeats": len(ann),
+        **spread(ann),
         "torch_paired_s": statistics.median(ref),
         "build_s": build_s,
         "recall_at_20": neighbour_recall(index.search(queries, k)[1], exact),

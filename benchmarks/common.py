@@ -23,11 +23,11 @@ def timed(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> dict[str, flo
     """Median, min and max wall time in seconds of ``repeats`` calls of ``fn``."""
     for _ in range(warmup):
         fn()
-    times = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
+    return spread([timed_once(fn)[1] for _ in range(max(1, repeats))])
+
+
+def spread(times: list[float]) -> dict[str, float]:
+    """Median, min and max of wall times in seconds, and how many there are."""
     return {
         "median_s": statistics.median(times),
         "min_s": min(times),

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 
 def _ms(f: dict | None) -> str:
@@ -20,6 +20,22 @@ def _x(v: float | None, digits: int = 2) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
 
+def _ran(
+    rows: list[dict],
+    out: list[list[str]],
+    width: int,
+    lead: Callable[[dict], list[str]] | None = None,
+) -> Iterator[dict]:
+    """The cases of ``rows`` that ran; each errored one goes to ``out`` as one row: the cells
+    of ``lead(case)``, then its error, padded to ``width`` cells."""
+    for r in rows:
+        if "error" in r:
+            cells = [*(lead(r) if lead else []), "error: " + r["error"]]
+            out.append(cells + [""] * (width - len(cells)))
+        else:
+            yield r
+
+
 def table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
@@ -27,11 +43,8 @@ def table(header: list[str], rows: list[list[str]]) -> str:
 
 def knn(rows: list[dict]) -> str:
     out = []
-    for r in rows:
+    for r in _ran(rows, out, 12, lambda r: [str(r["case"]["dim"]), f"{r['case']['pool']:,}"]):
         c = r["case"]
-        if "error" in r:
-            out.append([str(c["dim"]), f"{c['pool']:,}", "error: " + r["error"]] + [""] * 9)
-            continue
         approx = []
         for key in ("ivf_nprobe8", "ivf_nprobe32", "hnsw"):
             f = r.get(key)
@@ -69,10 +82,7 @@ def knn(rows: list[dict]) -> str:
 
 def scoring(rows: list[dict]) -> str:
     out = []
-    for r in rows:
-        if "error" in r:
-            out.append(["error: " + r["error"], "", "", ""])
-            continue
+    for r in _ran(rows, out, 4):
         layer = r.get("layer", "conv5_1")  # runs before the layer was recorded used conv5_1
         full = r.get("flow_added_vs_full_forward")
         out += [
@@ -99,10 +109,7 @@ def scoring(rows: list[dict]) -> str:
 
 def planner(rows: list[dict]) -> str:
     out = []
-    for r in rows:
-        if "error" in r:
-            out.append([r["case"]["planner"], "error: " + r["error"]])
-            continue
+    for r in _ran(rows, out, 2, lambda r: [r["case"]["planner"]]):
         for side, g in r["grids"].items():
             boxed = g["boxed_in_step_s"]
             out.append(
@@ -123,10 +130,7 @@ def planner(rows: list[dict]) -> str:
 
 def segmenter(rows: list[dict]) -> str:
     out = []
-    for r in rows:
-        if "error" in r:
-            out.append(["error: " + r["error"], ""])
-            continue
+    for r in _ran(rows, out, 2):
         c = r["case"]
         out += [
             [f"fit on {c['pool']} cells ({r['epochs']} epochs, best {r['best_epoch']})",
@@ -143,10 +147,7 @@ def segmenter(rows: list[dict]) -> str:
 
 def mission(rows: list[dict]) -> str:
     out = []
-    for r in rows:
-        if "error" in r:
-            out.append(["error: " + r["error"]] + [""] * 8)
-            continue
+    for r in _ran(rows, out, 9):
         for m in r["missions"]:
             out.append(
                 [
@@ -165,10 +166,7 @@ def mission(rows: list[dict]) -> str:
 
 def realtime(rows: list[dict]) -> str:
     out = []
-    for r in rows:
-        if "error" in r:
-            out.append(["error: " + r["error"]] + [""] * 8)
-            continue
+    for r in _ran(rows, out, 9):
         for name, f in r["backends"].items():
             out.append(
                 [
@@ -190,11 +188,8 @@ def realtime(rows: list[dict]) -> str:
 
 def scale(rows: list[dict]) -> str:
     out = []
-    for r in rows:
+    for r in _ran(rows, out, 2, lambda r: [f"{r['case']['bands']} bands"]):
         c = r["case"]
-        if "error" in r:
-            out.append([f"{c['bands']} bands", "error: " + r["error"]])
-            continue
         out += [
             [f"{c['bands']} bands: map", f"{r['map_shape']} float32, {r['map_mb']:.0f} MiB per epoch"],
             ["generation (both epochs)", f"{r['generate_s']:.0f} s, peak RSS {r['generate_peak_rss_mb']:.0f} MiB"],
@@ -214,10 +209,7 @@ def scale(rows: list[dict]) -> str:
 
 def serve(rows: list[dict]) -> str:
     out = []
-    for r in rows:
-        if "error" in r:
-            out.append(["error: " + r["error"], ""])
-            continue
+    for r in _ran(rows, out, 2):
         ms = {k: f"{1e3 * v:.2f}" for k, v in r["server_median_s"].items()}
         ok = "yes" if r["within_budget"] else "**no**"
         grid = f"{r['grid'][0]} x {r['grid'][1]} cells of {r['cell_size']} px"

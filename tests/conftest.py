@@ -1,4 +1,5 @@
-"""Shared test settings: quiet, single-threaded torch, no stray run directories."""
+"""Shared test settings: quiet, single-threaded torch, no stray run directories; and
+``cli_with_run``, the command line with ``novelmap.run`` replaced."""
 
 import os
 
@@ -14,3 +15,22 @@ def _torch_threads():
 
     torch.set_num_threads(1)
     yield
+
+
+@pytest.fixture
+def cli_with_run(monkeypatch, capsys):
+    """``call(run, *argv)``: the command line's exit code and stderr for ``argv`` (by default
+    ``run whatever.yaml``), with ``novelmap.run`` replaced by ``run``; an exception in place
+    of a function is what the replacement raises."""
+    import novelmap
+    from novelmap import cli
+
+    def call(run, *argv: str) -> tuple[int, str]:
+        def raising(*args, **kwargs):
+            raise run
+
+        monkeypatch.setattr(novelmap, "run", raising if isinstance(run, BaseException) else run)
+        code = cli.main(list(argv) or ["run", "whatever.yaml"])
+        return code, capsys.readouterr().err
+
+    return call

@@ -1,5 +1,6 @@
 """Fixtures for the experiment tests: a registry of toy plugins, hand-made run
-directories and a fast fake run function that writes what a real run writes.
+directories and a fast fake run function that writes what a real run writes; and
+for the real pipeline's tests, its tiny config and runs interrupted after a mission.
 
 The toy plugins carry the built-in names the config defaults refer to
 (``synthetic``, ``fcn``, ``knn``, ``ipp``, ``small_lawnmower``, ...), so a
@@ -257,4 +258,54 @@ def calls(run_dir: Path) -> int:
 
 def metrics_without_times(run_dir: Path) -> list[dict[str, Any]]:
     """A run's records without wall-clock times: what two executors must agree on."""
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in RunStore(run_dir).records()]
+    return without_times(RunStore(run_dir).records())
+
+
+# -- real tiny runs ---------------------------------------------------------------------------
+
+#: The smallest real pipeline of the built-in plugins: a synthetic 256 x 256 px world
+#: (4 x 4 cells of 64 px), an fcn of width 0.0625 trained one epoch, two missions of
+#: 6 moves, one thread.
+TINY_PIPELINE: dict[str, Any] = {
+    "world": {"name": "synthetic", "params": {"height": 256, "width": 256, "seed": 1}},
+    "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
+    "missions": {"count": 2, "energy": 6, "cell_size": 64},
+    "threads": 1,
+}
+
+
+def without_times(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Records without their wall-clock times: what two runs of one config agree on."""
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in records]
+
+
+class _Interrupt:
+    """Interrupts the run right after mission ``after`` is stored, like a Ctrl-C would."""
+
+    def __init__(self, after: int):
+        self.after = after
+
+    @novelmap.hookimpl
+    def novelmap_mission_finished(self, record):
+        if record["mission"] == self.after:
+            raise KeyboardInterrupt
+
+
+def interrupted_run(
+    config: dict[str, Any], out: Path, after: int = 1, registry: Registry | None = None
+) -> None:
+    """Run ``config`` into ``out``, interrupted right after mission ``after`` is stored;
+    ``registry`` (novelmap's by default) is left as it was."""
+    import pytest
+
+    from novelmap.pipeline import run_pipeline
+    from novelmap.registry import get_registry
+
+    registry = registry or get_registry()
+    interrupt = _Interrupt(after)
+    registry.pm.register(interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_pipeline(config, out=out, registry=registry)
+    finally:
+        registry.pm.unregister(interrupt)

@@ -198,6 +198,23 @@ class TilePositionSegmenter(_FixedRule):
         return 0.25 * eye[self.value_class(images)] + 0.375 * rows + 0.375 * cols
 
 
+def fit_recording_epochs(
+    seg: Segmenter, images, labels, n_classes: int, ignore_index: int, seed: int = 0
+) -> tuple[Segmenter, list[tuple[int, float]]]:
+    """``seg.fit`` with an ``on_epoch`` that records its calls: what ``fit`` returned, and
+    the ``(epoch, loss)`` of each call."""
+    calls: list[tuple[int, float]] = []
+    fitted = seg.fit(
+        images,
+        labels,
+        n_classes=n_classes,
+        ignore_index=ignore_index,
+        seed=seed,
+        on_epoch=lambda epoch, loss: calls.append((epoch, loss)),
+    )
+    return fitted, calls
+
+
 def encode_labels(labels: np.ndarray, n_classes: int, bands: int = 3) -> np.ndarray:
     """An image whose band 0 encodes ``labels`` for the fixed-rule segmenters
     (``(label + 0.5) / K``); the other bands are constant."""

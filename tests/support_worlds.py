@@ -1,5 +1,6 @@
 """Small files for the world tests: a RIT-18-shaped .mat (v5 and v7.3), raster pairs,
-PNGs of every colour type written byte by byte, and files whose headers claim huge maps."""
+PNGs of every colour type written byte by byte, and files whose headers claim huge maps;
+label maps of three classes in vertical thirds, and the orthomosaic world of some params."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numpy as np
 import scipy.io
 import tifffile
 
+from novelmap_worlds.orthomosaic import OrthomosaicParams, OrthomosaicWorld
 from novelmap_worlds.synthetic import SyntheticWorld
 
 RIT18_SHAPE = (300, 260)  # rows, cols of the small train flight
@@ -107,6 +109,25 @@ def ramp_image(shape: tuple[int, int], bands: int, dtype=np.uint8) -> np.ndarray
     h, w = shape
     yy, xx = np.mgrid[0:h, 0:w]
     return np.stack([((xx + 3 * b) % 200 + yy % 50) for b in range(bands)], axis=-1).astype(dtype)
+
+
+#: The classes of :func:`class_thirds` (ids 0, 1, 2).
+THIRDS_NAMES = ["other", "grass", "water"]
+
+
+def class_thirds(shape: tuple[int, int], unlabelled_row: int | None = None) -> np.ndarray:
+    """Class ids 0 / 1 / 2 in vertical thirds (uint8); 255 (unlabelled) in ``unlabelled_row``."""
+    ids = np.zeros(shape, np.uint8)
+    ids[:, shape[1] // 3 :] = 1
+    ids[:, 2 * shape[1] // 3 :] = 2
+    if unlabelled_row is not None:
+        ids[unlabelled_row] = 255
+    return ids
+
+
+def ortho_world(**params) -> OrthomosaicWorld:
+    """The orthomosaic world of ``params``, checked as a config's params are."""
+    return OrthomosaicWorld(**OrthomosaicParams(**params).model_dump())
 
 
 @lru_cache(maxsize=8)

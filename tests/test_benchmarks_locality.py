@@ -3,50 +3,40 @@
 ``ipp`` builds its potential on the 5 x 5 window around the drone, the
 boxed-in search and the oracle's legs on the window the energy can reach.
 Each test flies the planner against a reference that does the same on the
-whole grid (the code before the change) and checks that both choose the
-same cells, on random fields, grids, homes and energies.
+whole grid (the oracle's and the route's code before the change; ``ipp``
+itself with its window as large as the grid) and checks that both choose
+the same cells, on random fields, grids, homes and energies.
 """
 
 from __future__ import annotations
 
+from unittest import mock
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from novelmap.grid import nearest_unvisited
 from novelmap.interfaces import Cell, MissionSpec, Observation
 from novelmap_planners import energy as energy_rules
-from novelmap_planners.ipp import IPPPlanner, lowest, potential, temporary_potential
+from novelmap_planners import ipp
+from novelmap_planners.ipp import IPPPlanner
 from novelmap_planners.oracle import _TIE, OraclePlanner, richest_paths, trace_path
 
 
 class WholeGridIPP(IPPPlanner):
-    """``ipp`` as it was: phi and phi_hat of the whole grid every step."""
+    """``ipp`` with its window as large as the grid, and the boxed-in route of
+    :func:`whole_grid_route`: phi and phi_hat of the whole grid every step."""
 
     def _choose(self, here, observation):
-        z = self._units(observation.novelty, here)
-        self.novelty_[here] = z
-        prev_novelty, heading = None, None
-        if self.previous_ is not None:
-            prev_cell, prev_novelty = self.previous_
-            heading = (here.row - prev_cell.row, here.col - prev_cell.col)
-        phi = potential(self.novelty_, self.visited_, self.border_, self.visited_penalty)
-        phi_hat = temporary_potential(
-            phi, here, z, observation.gradient or (0.0, 0.0), alpha=0.0,
-            beta=self.beta_units_, prev_novelty=prev_novelty, heading=heading,
-            gradient_gain=self.gradient_gain, forward_penalty=self.forward_penalty,
-        )  # fmt: skip
-        self.previous_ = (here, z)
-        moves = energy_rules.affordable_neighbours(
-            self.grid_, here, self.home_, observation.energy_left
-        )
-        fresh = [n for n in moves if not self.visited_[n]]
-        if fresh:
-            return lowest(phi_hat, fresh, self.rng_)
-        route = whole_grid_route(
-            self.grid_, here, self.home_, observation.energy_left, self.visited_
-        )
-        return route[1] if route else None
+        with (
+            mock.patch.object(ipp, "_REACH", max(self.grid_.shape)),
+            mock.patch.object(ipp, "route_to_nearest_unvisited", whole_grid_route),
+        ):
+            choice = super()._choose(here, observation)
+        assert self.window_ == (0, 0) and self.phi_.shape == self.grid_.shape
+        return choice
 
 
 def whole_grid_route(grid, here, home, energy_left, visited):
@@ -104,27 +94,21 @@ missions = st.tuples(
 )
 
 
+@pytest.mark.parametrize(
+    ("windowed", "whole_grid"),
+    [(IPPPlanner, WholeGridIPP), (OraclePlanner, WholeGridOracle)],
+    ids=["ipp", "oracle"],
+)
 @settings(max_examples=40, deadline=None)
-@given(missions)
-def test_windowed_ipp_flies_the_whole_grid_path(mission):
+@given(mission=missions)
+def test_windowed_planner_flies_the_whole_grid_path(windowed, whole_grid, mission):
     rows, cols, seed, energy = mission
     rng = np.random.default_rng(seed)
     # Rounded values make exact ties (and so the rng's tie-breaks) common.
     field = np.round(rng.random((rows, cols)) * 4) / 4
     home = Cell(int(rng.integers(rows)), int(rng.integers(cols)))
-    expected = fly(WholeGridIPP(), field, home, energy, seed)
-    assert fly(IPPPlanner(), field, home, energy, seed) == expected
-
-
-@settings(max_examples=40, deadline=None)
-@given(missions)
-def test_windowed_oracle_flies_the_whole_grid_path(mission):
-    rows, cols, seed, energy = mission
-    rng = np.random.default_rng(seed)
-    field = np.round(rng.random((rows, cols)) * 4) / 4
-    home = Cell(int(rng.integers(rows)), int(rng.integers(cols)))
-    expected = fly(WholeGridOracle(), field, home, energy, seed)
-    assert fly(OraclePlanner(), field, home, energy, seed) == expected
+    expected = fly(whole_grid(), field, home, energy, seed)
+    assert fly(windowed(), field, home, energy, seed) == expected
 
 
 @settings(max_examples=60, deadline=None)

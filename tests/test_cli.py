@@ -102,28 +102,20 @@ def test_plugin_reference_in_docs_is_current(monkeypatch):
     )
 
 
-def test_an_internal_error_is_exit_1_with_a_traceback(monkeypatch, capsys):
-    def broken(*args, **kwargs):
-        raise RuntimeError("a bug")
-
-    monkeypatch.setattr(novelmap, "run", broken)
-    assert cli.main(["run", "whatever.yaml"]) == 1
-    err = capsys.readouterr().err
+def test_an_internal_error_is_exit_1_with_a_traceback(cli_with_run):
+    code, err = cli_with_run(RuntimeError("a bug"))
+    assert code == 1
     assert "Traceback" in err and "internal error" in err
     assert err.splitlines()[-1].startswith("novelmap: internal error (a bug)")
 
 
-def test_a_plugin_error_is_one_line_and_exit_3(monkeypatch, capsys):
+def test_a_plugin_error_is_one_line_and_exit_3(cli_with_run):
     from novelmap.errors import PluginError
 
-    def broken(*args, **kwargs):
-        raise PluginError(
-            "load() raised KeyError: 'x'", plugin="world plugin 'w' (distribution 'd')"
-        )
-
-    monkeypatch.setattr(novelmap, "run", broken)
-    assert cli.main(["run", "whatever.yaml"]) == 3
-    assert capsys.readouterr().err.splitlines() == [
+    error = PluginError("load() raised KeyError: 'x'", plugin="world plugin 'w' (distribution 'd')")
+    code, err = cli_with_run(error)
+    assert code == 3
+    assert err.splitlines() == [
         "novelmap: error: world plugin 'w' (distribution 'd'): load() raised KeyError: 'x'"
     ]
 

@@ -1,38 +1,18 @@
 import pytest
+from support_planners import Scripted, blind, small_spec
 
 from novelmap.errors import PlannerError
 from novelmap.flight import fly_mission, return_leg_start
-from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
-
-
-class Scripted(Planner):
-    """Flies a fixed list of cells, then stops."""
-
-    def __init__(self, moves):
-        self.moves = [Cell(*m) for m in moves]
-
-    def reset(self, spec):
-        self.todo = list(self.moves)
-
-    def step(self, observation):
-        return self.todo.pop(0) if self.todo else None
-
-
-def observe(cell, energy):
-    return Observation(cell=cell, energy_left=energy)
-
-
-def spec(energy=4, start=(1, 1), shape=(3, 3)):
-    return MissionSpec(grid_shape=shape, start=Cell(*start), energy=energy)
+from novelmap.interfaces import Cell
 
 
 def test_a_legal_loop_is_flown():
-    path = fly_mission(Scripted([(1, 2), (2, 2), (2, 1), (1, 1)]), spec(), observe)
+    path = fly_mission(Scripted([(1, 2), (2, 2), (2, 1), (1, 1)]), small_spec(), blind)
     assert path == [(1, 1), (1, 2), (2, 2), (2, 1), (1, 1)]
 
 
 def test_out_of_energy_ends_at_home_without_asking_again():
-    path = fly_mission(Scripted([(0, 1), (1, 1), (0, 1)]), spec(energy=2), observe)
+    path = fly_mission(Scripted([(0, 1), (1, 1), (0, 1)]), small_spec(energy=2), blind)
     assert path == [(1, 1), (0, 1), (1, 1)]
 
 
@@ -47,7 +27,7 @@ def test_out_of_energy_ends_at_home_without_asking_again():
 )
 def test_broken_rules_raise(start, moves, message):
     with pytest.raises(PlannerError, match=message):
-        fly_mission(Scripted(moves), spec(start=start), observe)
+        fly_mission(Scripted(moves), small_spec(start=start), blind)
 
 
 def test_return_leg_is_the_final_approach_home():
@@ -62,7 +42,7 @@ def test_return_leg_is_the_final_approach_home():
 def test_a_label_names_the_registered_plugin_instead_of_the_class():
     label = "planner plugin 'scripted' (distribution 'novelmap-tests')"
     with pytest.raises(PlannerError) as info:
-        fly_mission(Scripted([(1, 3)]), spec(start=(1, 2)), observe, name=label)
+        fly_mission(Scripted([(1, 3)]), small_spec(start=(1, 2)), blind, name=label)
     assert str(info.value) == f"{label}: left the grid: (1, 2) -> (1, 3)"
     assert info.value.plugin == label
 
@@ -73,4 +53,4 @@ def test_a_wrong_return_type_names_the_rule():
             return "north"
 
     with pytest.raises(PlannerError, match=r"step\(\) returned 'north' \(str\); expected a"):
-        fly_mission(Says([]), spec(), observe)
+        fly_mission(Says([]), small_spec(), blind)

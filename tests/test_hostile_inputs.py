@@ -148,6 +148,9 @@ class Case:
 
 CASES: list[Case] = []
 
+#: A command that legitimately writes its run directory ``run``, and nothing else.
+WRITES_RUN = {"writes": ("run",), "absent": ("runs",)}
+
 
 def case(id: str, make: Callable[[Ctx], list[str]], **kw) -> None:
     assert all(c.id != id for c in CASES), f"duplicate case id {id}"
@@ -466,8 +469,7 @@ def ortho(
         ctx.config(**{"world": {"name": "orthomosaic", "params": params}})
         return run_cmd()
 
-    extra = {"writes": ("run",), "absent": ("runs",)} if pixels else {}
-    case(f"raster-{id}", make, expect=expect, **extra, **kw)
+    case(f"raster-{id}", make, expect=expect, **(WRITES_RUN if pixels else {}), **kw)
 
 
 def good(ctx: Ctx, **changes) -> dict:
@@ -503,6 +505,19 @@ def plus(files: dict[str, Callable[[Path], object]], **params) -> Callable[[Ctx]
         return good(ctx, **params)
 
     return prepare
+
+
+def other_map(
+    which: str, array: np.ndarray, image: str = "img.png", labels: str = "lab.png"
+) -> Callable[[Ctx], dict]:
+    """Good rasters plus a ``which`` map (``calibration`` or ``test``) of ``image`` and
+    ``labels``: the survey's own files (``img.png``, ``lab.png``) but for one, written
+    holding ``array``."""
+    written = image if image != "img.png" else labels
+    return plus(
+        {written: lambda p: sh.write_png(p, array)},
+        **{f"{which}_image": image, f"{which}_labels": labels},
+    )
 
 
 def mkdir(path: Path) -> None:
@@ -552,11 +567,7 @@ ortho(
 )
 ortho(
     "calibration-labels-other-size",
-    plus(
-        {"small.png": lambda p: sh.write_png(p, sh.label_array(128))},
-        calibration_image="img.png",
-        calibration_labels="small.png",
-    ),
+    other_map("calibration", sh.label_array(128), labels="small.png"),
     r"small\.png",
 )
 ortho(
@@ -609,22 +620,10 @@ ortho("colour-mask-unknown-colour", colour_mask(True), r"mask\.png", pixels=True
 ortho("colour-table-unknown-class", colour_mask(False), r"lava")
 ortho(
     "calibration-other-band-count",
-    plus(
-        {"c4.png": lambda p: sh.write_png(p, sh.image_array(4))},
-        calibration_image="c4.png",
-        calibration_labels="lab.png",
-    ),
+    other_map("calibration", sh.image_array(4), image="c4.png"),
     r"c4\.png",
 )
-ortho(
-    "test-other-band-count",
-    plus(
-        {"t1.png": lambda p: sh.write_png(p, sh.image_array(1))},
-        test_image="t1.png",
-        test_labels="lab.png",
-    ),
-    r"t1\.png",
-)
+ortho("test-other-band-count", other_map("test", sh.image_array(1), image="t1.png"), r"t1\.png")
 ortho("bands-out-of-range", lambda ctx: good(ctx, bands=[4]), r"bands")
 ortho("bands-zero", lambda ctx: good(ctx, bands=[0, 1]), r"bands")
 ortho("band-names-count", lambda ctx: good(ctx, band_names=["r", "g"]), r"band_names")
@@ -783,12 +782,7 @@ case("rundir-out-under-a-file", out_under_file, expect=r"results\.txt")
 case("rundir-output-dir-is-a-file", output_dir_is_file, expect=r"results\.txt")
 case("rundir-lock-held", held_lock, expect=r"in use", absent=("runs",))
 case(
-    "rundir-fresh-keeps-users-file",
-    fresh_keeps_users_file,
-    code=0,
-    writes=("run",),
-    absent=("runs",),
-    post=_kept_notes,
+    "rundir-fresh-keeps-users-file", fresh_keeps_users_file, code=0, post=_kept_notes, **WRITES_RUN
 )
 
 
@@ -999,32 +993,19 @@ case("summarize-not-a-matrix", summarize_a_run, expect=r"run", absent=("runs",))
 case("summarize-missing-dir", lambda ctx: ["summarize", "nowhere"], expect=r"nowhere")
 
 
-def report_damaged_run(damage: Callable[[Path], None]) -> Callable[[Ctx], list[str]]:
+def report_damaged_run(id: str, damage: Callable[[Path], None], expect: str) -> None:
+    """``report`` of the finished run, damaged: refused before the report is written."""
+
     def make(ctx: Ctx) -> list[str]:
         damage(ctx.finished_run())
         return ["report", "run", "--mission", "2"]
 
-    return make
+    case(f"report-damaged-run-{id}", make, expect=expect, absent=("runs", "run/report"))
 
 
-case(
-    "report-damaged-run-metrics",
-    report_damaged_run(metrics_garbage_in_middle),
-    expect=r"metrics\.jsonl",
-    absent=("runs", "run/report"),
-)
-case(
-    "report-damaged-run-maps",
-    report_damaged_run(MATRIX_DAMAGE["maps-corrupt"]),
-    expect=r"maps\.npz",
-    absent=("runs", "run/report"),
-)
-case(
-    "report-damaged-run-json",
-    report_damaged_run(put("run.json", "nope")),
-    expect=r"run\.json",
-    absent=("runs", "run/report"),
-)
+report_damaged_run("metrics", metrics_garbage_in_middle, r"metrics\.jsonl")
+report_damaged_run("maps", MATRIX_DAMAGE["maps-corrupt"], r"maps\.npz")
+report_damaged_run("json", put("run.json", "nope"), r"run\.json")
 case("report-missing-dir", lambda ctx: ["report", "nowhere"], expect=r"nowhere")
 
 
@@ -1063,9 +1044,8 @@ def fault(
         ctx.config(**changes)
         return run_cmd()
 
-    extra = {"writes": ("run",), "absent": ("runs",)} if writes else {}
     full = re.escape(sh.label(kind, name)) + ": .*" + expect
-    case(f"plugin-{id}", make, code=3, expect=full, **extra, **kw)
+    case(f"plugin-{id}", make, code=3, expect=full, **(WRITES_RUN if writes else {}), **kw)
 
 
 fault("planner-leaves-grid", "planner", "leaves_grid", "planner", r"left the grid")
@@ -1140,20 +1120,13 @@ def log_link_on_plugin_fault(ctx: Ctx) -> list[str]:
 case(
     "rundir-out-is-link-to-user-folder", out_is_link_to_user_folder, expect=r"run", absent=("runs",)
 )
-case(
-    "rundir-fresh-with-links-to-user-files",
-    fresh_with_linked_entries,
-    code=0,
-    writes=("run",),
-    absent=("runs",),
-)
+case("rundir-fresh-with-links-to-user-files", fresh_with_linked_entries, code=0, **WRITES_RUN)
 case(
     "rundir-log-link-on-plugin-fault",
     log_link_on_plugin_fault,
     code=3,
-    writes=("run",),
-    absent=("runs",),
     expect=r"raises_in_step",
+    **WRITES_RUN,
 )
 
 
@@ -1167,148 +1140,102 @@ case(
     "control-fresh-remedies-damaged-run",
     fresh_remedies_damage,
     code=0,
-    writes=("run",),
-    absent=("runs",),
     post=lambda tmp: (
         (tmp / "run" / "COMPLETE").is_file() or pytest.fail("--fresh did not finish the run")
     ),
+    **WRITES_RUN,
 )
 
 
 # -- the other commands: world, matrix, novelty-eval ------------------------------------------
 
 
-def world_cmd(prepare: Callable[[Ctx], dict], **changes):
+def world_case(id: str, prepare: Callable[[Ctx], dict], expect: str, **changes) -> None:
+    """``world`` of the orthomosaic whose params ``prepare`` writes, with dotted config
+    ``changes``: refused before anything is written, the PNG included."""
+
     def make(ctx: Ctx) -> list[str]:
         ctx.config(**{"world": {"name": "orthomosaic", "params": prepare(ctx)}, **changes})
         return ["world", "cfg.yaml", "--png", "w.png"]
 
-    return make
+    case(f"world-{id}", make, expect=expect, absent=("run", "runs", "w.png"))
 
 
-case(
-    "world-nan-float-tiff",
-    world_cmd(
-        with_file(
-            "image",
-            lambda p: sh.write_tiff(p, np.full((256, 256, 3), np.nan, np.float32)),
-            "nan.tif",
-        )
+world_case(
+    "nan-float-tiff",
+    with_file(
+        "image", lambda p: sh.write_tiff(p, np.full((256, 256, 3), np.nan, np.float32)), "nan.tif"
     ),
-    expect=r"nan\.tif",
-    absent=("run", "runs", "w.png"),
+    r"nan\.tif",
 )
-case(
-    "world-label-ids-outside-classes",
-    world_cmd(swap("ids.png", lambda ctx: png_bytes(sh.label_array() + 4), key="labels")),
-    expect=r"ids\.png",
-    absent=("run", "runs", "w.png"),
+world_case(
+    "label-ids-outside-classes",
+    swap("ids.png", lambda ctx: png_bytes(sh.label_array() + 4), key="labels"),
+    r"ids\.png",
 )
-case(
-    "world-cell-larger-than-world",
-    world_cmd(good, **{"missions.cell_size": 512}),
-    expect=r"missions\.cell_size",
-    absent=("run", "runs", "w.png"),
-)
+world_case("cell-larger-than-world", good, r"missions\.cell_size", **{"missions.cell_size": 512})
 
 
-def matrix_cmd(text: str):
+def matrix_case(id: str, text: str, expect: str, absent=("run", "runs", "mxout"), **kw) -> None:
+    """``matrix`` of the matrix file ``text`` over the tiny config ``pipe.yaml``."""
+
     def make(ctx: Ctx) -> list[str]:
         ctx.config(name="pipe.yaml")
         ctx.write("results.txt", "keep me\n")
         ctx.write("mx.yaml", text)
         return ["matrix", "mx.yaml", "-q", "--workers", "1"]
 
-    return make
+    case(f"matrix-{id}", make, expect=expect, absent=absent, **kw)
 
 
 MX = "base: pipe.yaml\noutput: mxout\n"
-case(
-    "matrix-duplicate-key",
-    matrix_cmd(MX + "axes: {seed: [0, 1]}\naxes: {seed: [2]}\n"),
-    expect=r"duplicate key 'axes'",
-    absent=("run", "runs", "mxout"),
+matrix_case(
+    "duplicate-key", MX + "axes: {seed: [0, 1]}\naxes: {seed: [2]}\n", r"duplicate key 'axes'"
 )
-case(
-    "matrix-anchor-bomb",
-    matrix_cmd(MX + billion_laughs() + "axes: {seed: *l9}\n"),
-    expect=r"mx\.yaml",
-    absent=("run", "runs", "mxout"),
-    max_seconds=1.0,
+matrix_case(
+    "anchor-bomb", MX + billion_laughs() + "axes: {seed: *l9}\n", r"mx\.yaml", max_seconds=1.0
 )
-case(
-    "matrix-bool-in-axis",
-    matrix_cmd(MX + "axes: {missions.count: [1, true]}\n"),
-    expect=r"missions\.count",
-    absent=("run", "runs", "mxout"),
+matrix_case("bool-in-axis", MX + "axes: {missions.count: [1, true]}\n", r"missions\.count")
+matrix_case(
+    "unknown-planner-in-axis",
+    MX + "axes: {planner.name: [small_lawnmower, ipq]}\n",
+    r"planner\.name",
 )
-case(
-    "matrix-unknown-planner-in-axis",
-    matrix_cmd(MX + "axes: {planner.name: [small_lawnmower, ipq]}\n"),
-    expect=r"planner\.name",
-    absent=("run", "runs", "mxout"),
+matrix_case(
+    "start-outside-grid", MX + "axes: {missions.start: [spread, [[9, 9]]]}\n", r"missions\.start"
 )
-case(
-    "matrix-start-outside-grid",
-    matrix_cmd(MX + "axes: {missions.start: [spread, [[9, 9]]]}\n"),
-    expect=r"missions\.start",
-    absent=("run", "runs", "mxout"),
+matrix_case(
+    "base-missing", "base: nowhere.yaml\noutput: mxout\naxes: {seed: [0]}\n", r"nowhere\.yaml"
 )
-case(
-    "matrix-base-missing",
-    matrix_cmd("base: nowhere.yaml\noutput: mxout\naxes: {seed: [0]}\n"),
-    expect=r"nowhere\.yaml",
-    absent=("run", "runs", "mxout"),
-)
-case(
-    "matrix-output-is-a-file",
-    matrix_cmd("base: pipe.yaml\noutput: results.txt\naxes: {seed: [0]}\n"),
-    expect=r"results\.txt",
+matrix_case(
+    "output-is-a-file",
+    "base: pipe.yaml\noutput: results.txt\naxes: {seed: [0]}\n",
+    r"results\.txt",
     absent=("run", "runs"),
 )
-case(
-    "matrix-is-a-list",
-    matrix_cmd("- base\n- axes\n"),
-    expect=r"mx\.yaml",
-    absent=("run", "runs", "mxout"),
-)
+matrix_case("is-a-list", "- base\n- axes\n", r"mx\.yaml")
 
 
-def novelty_eval_cmd(**changes):
+def novelty_eval_case(
+    id: str, expect: str, args: tuple[str, ...] = ("--estimators", "random"), **changes
+) -> None:
+    """``novelty-eval`` of the tiny config with dotted ``changes``, with ``args``."""
+
     def make(ctx: Ctx) -> list[str]:
-        ctx.config(**changes)
-        return ["novelty-eval", "cfg.yaml", "--estimators", "random", "--pool", "8"]
+        return ["novelty-eval", ctx.config(**changes), *args, "--pool", "8"]
 
-    return make
+    case(f"novelty-eval-{id}", make, expect=expect, absent=("run", "runs", "run-novelty-eval"))
 
 
-case(
-    "novelty-eval-quantiles-reversed",
-    novelty_eval_cmd(**{"evaluation.quantiles": [0.9, 0.1]}),
-    expect=r"evaluation\.quantiles",
-    absent=("run", "runs", "run-novelty-eval"),
+novelty_eval_case(
+    "quantiles-reversed", r"evaluation\.quantiles", **{"evaluation.quantiles": [0.9, 0.1]}
 )
-case(
-    "novelty-eval-cell-larger-than-world",
-    novelty_eval_cmd(**{"missions.cell_size": 512, "world.params.calibration": False}),
-    expect=r"cell",
-    absent=("run", "runs", "run-novelty-eval"),
+novelty_eval_case(
+    "cell-larger-than-world",
+    r"cell",
+    **{"missions.cell_size": 512, "world.params.calibration": False},
 )
-case(
-    "novelty-eval-unknown-estimator",
-    lambda ctx: [
-        "novelty-eval",
-        ctx.config(),
-        "--estimators",
-        "knnn",
-        "--held-out",
-        "tree",
-        "--pool",
-        "8",
-    ],
-    expect=r"knnn",
-    absent=("run", "runs", "run-novelty-eval"),
-)
+novelty_eval_case("unknown-estimator", r"knnn", args=("--estimators", "knnn", "--held-out", "tree"))
 
 
 # == 5. positive controls: the harness passes what is good ==========================================
@@ -1325,7 +1252,7 @@ def valid_orthomosaic_run(ctx: Ctx) -> list[str]:
 
 
 case("control-validate-tiny", valid_tiny, code=0)
-case("control-run-orthomosaic", valid_orthomosaic_run, code=0, writes=("run",), absent=("runs",))
+case("control-run-orthomosaic", valid_orthomosaic_run, code=0, **WRITES_RUN)
 
 
 # -- parameters: a case naming a `bug` is xfail(strict) until the bug is fixed ----------------

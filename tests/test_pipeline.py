@@ -4,22 +4,11 @@ import json
 
 import numpy as np
 import pytest
+from support_experiments import TINY_PIPELINE as TINY
+from support_experiments import interrupted_run, without_times
 from support_segmenters import registry_with_nearest_mean
 
-from novelmap import hookimpl
 from novelmap.pipeline import run_pipeline
-from novelmap.registry import get_registry
-
-TINY = {
-    "world": {"name": "synthetic", "params": {"height": 256, "width": 256, "seed": 1}},
-    "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
-    "missions": {"count": 2, "energy": 6, "cell_size": 64},
-    "threads": 1,
-}
-
-
-def _without_times(records):
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in records]
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +51,7 @@ def test_two_missions_leave_a_complete_run_directory(tiny_run):
 
 def test_same_config_and_seed_give_the_same_numbers(tiny_run, tmp_path):
     again = run_pipeline(TINY, out=tmp_path / "again")
-    assert _without_times(again.records) == _without_times(tiny_run.records)
+    assert without_times(again.records) == without_times(tiny_run.records)
 
 
 def test_a_finished_run_is_returned_not_redone(tiny_run):
@@ -72,28 +61,12 @@ def test_a_finished_run_is_returned_not_redone(tiny_run):
     assert result.records == tiny_run.records
 
 
-class _Killer:
-    """Interrupts the run right after mission 1 is stored, like a Ctrl-C would."""
-
-    @hookimpl
-    def novelmap_mission_finished(self, record):
-        if record["mission"] == 1:
-            raise KeyboardInterrupt
-
-
 def test_an_interrupted_run_resumes_and_loses_nothing(tiny_run, tmp_path):
-    registry = get_registry()
-    killer = _Killer()
-    registry.pm.register(killer)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_pipeline(TINY, out=tmp_path / "run")
-    finally:
-        registry.pm.unregister(killer)
+    interrupted_run(TINY, tmp_path / "run", after=1)
     assert not (tmp_path / "run" / "COMPLETE").exists()
     assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
     resumed = run_pipeline(TINY, out=tmp_path / "run")
-    assert _without_times(resumed.records) == _without_times(tiny_run.records)
+    assert without_times(resumed.records) == without_times(tiny_run.records)
 
 
 def test_another_segmenter_runs_the_whole_pipeline(tmp_path):
@@ -127,14 +100,7 @@ def test_the_return_leg_can_stay_unannotated(tmp_path):
 def test_a_resumed_oracle_run_plans_on_the_restored_novelty(tmp_path):
     config = {**TINY, "planner": {"name": "oracle"}}
     uninterrupted = run_pipeline(config, out=tmp_path / "whole")
-    registry = get_registry()
-    killer = _Killer()
-    registry.pm.register(killer)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_pipeline(config, out=tmp_path / "run")
-    finally:
-        registry.pm.unregister(killer)
+    interrupted_run(config, tmp_path / "run", after=1)
     resumed = run_pipeline(config, out=tmp_path / "run")
     assert resumed.records[1]["planner"] == "oracle"
-    assert _without_times(resumed.records) == _without_times(uninterrupted.records)
+    assert without_times(resumed.records) == without_times(uninterrupted.records)

@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from support_experiments import TINY_PIPELINE, interrupted_run, without_times
 from support_segmenters import NearestMeanPlugin
 
 from novelmap import hookimpl
@@ -18,14 +19,13 @@ from novelmap.registry import Registry, make_plugin_manager
 from novelmap.serve import prepare
 from novelmap.serve.codec import npy_bytes
 
-#: The tiny world of tests/test_pipeline.py (4 x 4 cells of 64 px) with a segmenter
-#: without a network, so that three missions take seconds.
+#: The tiny pipeline (4 x 4 cells of 64 px) with a segmenter without a network, so
+#: that three missions take seconds.
 TINY = {
-    "world": {"name": "synthetic", "params": {"height": 256, "width": 256, "seed": 1}},
+    **TINY_PIPELINE,
     "segmenter": {"name": "nearest_mean"},
     "novelty": {"name": "knn"},
-    "missions": {"count": 3, "energy": 6, "cell_size": 64},
-    "threads": 1,
+    "missions": {**TINY_PIPELINE["missions"], "count": 3},
 }
 
 #: Routes of the scripted planner from home (1, 1), one per mission (energy 4).
@@ -84,10 +84,6 @@ def memory_npz(run_dir, mission):
 def collected(run_dir, mission):
     path = json.loads((run_dir / "missions" / f"{mission:03d}" / "path.json").read_text())
     return [Cell(*c) for c in path["collected"]]
-
-
-def _without_times(records):
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in records]
 
 
 def test_revisited_cells_and_the_memory_handed_in_by_hand(tmp_path):
@@ -157,18 +153,6 @@ def test_a_lawnmower_under_a_budget_picks_the_same_way(tmp_path):
     assert result.records[0]["new_images"] == 2
 
 
-class _Killer:
-    """Interrupts the run right after mission ``after`` is stored, like a Ctrl-C would."""
-
-    def __init__(self, after):
-        self.after = after
-
-    @hookimpl
-    def novelmap_mission_finished(self, record):
-        if record["mission"] == self.after:
-            raise KeyboardInterrupt
-
-
 @pytest.fixture(scope="module")
 def whole(tmp_path_factory):
     """Three missions of ipp (bootstrap lawnmower first), uninterrupted."""
@@ -177,17 +161,10 @@ def whole(tmp_path_factory):
 
 @pytest.mark.parametrize("after", [1, 2])
 def test_the_memory_survives_an_interruption(whole, tmp_path, after):
-    reg = registry()
-    killer = _Killer(after)
-    reg.pm.register(killer)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_pipeline(TINY, out=tmp_path / "run", registry=reg)
-    finally:
-        reg.pm.unregister(killer)
+    interrupted_run(TINY, tmp_path / "run", after=after, registry=registry())
     assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == after
     resumed = run_pipeline(TINY, out=tmp_path / "run", registry=registry())
-    assert _without_times(resumed.records) == _without_times(whole.records)
+    assert without_times(resumed.records) == without_times(whole.records)
     for mission in (2, 3):  # the state of the last two missions is kept
         a, b = memory_npz(whole.run_dir, mission), memory_npz(resumed.run_dir, mission)
         assert sorted(a) == sorted(b) == sorted(MissionMemory.FIELDS)
@@ -200,14 +177,7 @@ def test_the_memory_survives_an_interruption(whole, tmp_path, after):
 def test_a_damaged_memory_is_one_line_and_resuming_stops(whole, tmp_path):
     from novelmap.errors import DamagedRunError
 
-    reg = registry()
-    killer = _Killer(2)
-    reg.pm.register(killer)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_pipeline(TINY, out=tmp_path / "run", registry=reg)
-    finally:
-        reg.pm.unregister(killer)
+    interrupted_run(TINY, tmp_path / "run", after=2, registry=registry())
     target = tmp_path / "run" / "missions" / "002" / "state" / "memory.npz"
     target.write_bytes(b"not an archive")
     with pytest.raises(DamagedRunError, match=r"memory.npz: not a .npz archive"):

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from support_planners import check_path, fly, make_spec
+from support_planners import blind, check_path, fly, make_spec
 
 from novelmap.errors import UserError
 from novelmap.flight import fly_mission
 from novelmap.grid import manhattan
-from novelmap.interfaces import Cell, MissionMemory, Observation
+from novelmap.interfaces import Cell, MissionMemory
 from novelmap_planners.big_lawnmower import BigLawnmowerPlanner, nearest_corner
 from novelmap_planners.small_lawnmower import (
     VARIANTS,
@@ -72,16 +72,26 @@ def test_closed_form_tour_cost_matches_the_flown_tour(h, w, data):
 # -- small lawnmower -------------------------------------------------------------------
 
 
+def draw_home(data, rows: int, cols: int) -> tuple[int, int]:
+    """A home cell of a ``rows`` x ``cols`` grid, drawn with hypothesis's ``data``."""
+    return data.draw(st.integers(0, rows - 1)), data.draw(st.integers(0, cols - 1))
+
+
+def draw_mission(data, rows: int, cols: int, max_energy: int) -> tuple[tuple[int, int], int]:
+    """A home cell of a ``rows`` x ``cols`` grid and an energy of at most ``max_energy``."""
+    return draw_home(data, rows, cols), data.draw(st.integers(0, max_energy))
+
+
+def sweep_of(plan: SweepPlan) -> tuple:
+    """What a plan sweeps: its rectangle, axis, corner and cost."""
+    return plan.rect, plan.axis, plan.corner, plan.cost
+
+
 def test_small_lawnmower_plan_by_hand():
     # 3 x 3 around the centre costs 12 moves; with 8, the best is 2 x 3 (or 3 x 2)
     # at 8 moves: home -> (0, 0), 5 sweep moves, (1, 0) -> home.
     plan = plan_sweep((3, 3), (1, 1), 8)
-    assert (plan.rect, plan.axis, plan.corner, plan.cost) == (
-        Rectangle(0, 0, 2, 3),
-        "rows",
-        "nw",
-        8,
-    )
+    assert sweep_of(plan) == (Rectangle(0, 0, 2, 3), "rows", "nw", 8)
     assert plan.tour((1, 1)) == [
         (1, 1), (0, 1), (0, 0), (0, 1), (0, 2), (1, 2), (1, 1), (1, 0), (1, 1)
     ]  # fmt: skip
@@ -109,6 +119,28 @@ def off_centre(rect, home):
     )
 
 
+def fitting_tours(rect, home, energy):
+    """The flown tours of ``rect`` from ``home``, one per sweep variant, that fit ``energy``."""
+    for axis, corner in VARIANTS:
+        tour = SweepPlan(rect, axis, corner, 0).tour(home)
+        if len(tour) - 1 <= energy:
+            yield tour
+
+
+def check_plan(plan, grid_shape, home, energy):
+    """The plan's rectangle lies on the grid; its flown tour costs what it says, within energy."""
+    rows, cols = grid_shape
+    assert plan.rect.top >= 0 and plan.rect.bottom < rows
+    assert plan.rect.left >= 0 and plan.rect.right < cols
+    assert plan.cost == len(plan.tour(home)) - 1 <= energy
+
+
+def moves_to(rect, home) -> int:
+    """Moves from ``home`` to the nearest cell of ``rect`` (0 inside it)."""
+    gap = max(0, rect.top - home[0], home[0] - rect.bottom)
+    return gap + max(0, rect.left - home[1], home[1] - rect.right)
+
+
 def brute_force_best(grid_shape, home, energy):
     """(largest area, best centring at that area) of the rectangles whose flown tour fits."""
     rows, cols = grid_shape
@@ -116,22 +148,18 @@ def brute_force_best(grid_shape, home, energy):
     for top, bottom in itertools.product(range(home[0] + 1), range(home[0], rows)):
         for left, right in itertools.product(range(home[1] + 1), range(home[1], cols)):
             rect = Rectangle(top, left, bottom - top + 1, right - left + 1)
-            for axis, corner in VARIANTS:
-                if len(SweepPlan(rect, axis, corner, 0).tour(home)) - 1 <= energy:
-                    best = max(best, (rect.area, -off_centre(rect, home)))
+            if any(fitting_tours(rect, home, energy)):
+                best = max(best, (rect.area, -off_centre(rect, home)))
     return best
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 6), st.integers(1, 6), st.data())
 def test_small_lawnmower_rectangle_is_the_largest_that_fits(rows, cols, data):
-    home = (data.draw(st.integers(0, rows - 1)), data.draw(st.integers(0, cols - 1)))
-    energy = data.draw(st.integers(0, 40))
+    home, energy = draw_mission(data, rows, cols, max_energy=40)
     plan = plan_sweep((rows, cols), home, energy)
     assert plan.rect.contains(home)
-    assert plan.rect.top >= 0 and plan.rect.bottom < rows
-    assert plan.rect.left >= 0 and plan.rect.right < cols
-    assert plan.cost == len(plan.tour(home)) - 1 <= energy
+    check_plan(plan, (rows, cols), home, energy)
     assert (plan.rect.area, -off_centre(plan.rect, home)) == brute_force_best(
         (rows, cols), home, energy
     )
@@ -140,8 +168,7 @@ def test_small_lawnmower_rectangle_is_the_largest_that_fits(rows, cols, data):
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 10), st.integers(1, 10), st.data())
 def test_small_lawnmower_covers_its_rectangle_without_gaps(rows, cols, data):
-    home = (data.draw(st.integers(0, rows - 1)), data.draw(st.integers(0, cols - 1)))
-    energy = data.draw(st.integers(0, 60))
+    home, energy = draw_mission(data, rows, cols, max_energy=60)
     planner = SmallLawnmowerPlanner()
     path = fly(planner, (rows, cols), home, energy, field=None)
     check_path(path, (rows, cols), home, energy)
@@ -185,27 +212,17 @@ def test_small_lawnmower_takes_the_clean_rectangle_next_to_home():
     annotated = mask((3, 4), [(0, 0), (0, 2), (1, 0)])
     assert plan_sweep((3, 4), (0, 1), 8).rect == Rectangle(0, 0, 2, 3)
     plan = plan_sweep((3, 4), (0, 1), 8, annotated=annotated)
-    assert (plan.rect, plan.axis, plan.corner, plan.cost) == (
-        Rectangle(1, 1, 2, 3),
-        "rows",
-        "nw",
-        8,
-    )
+    assert sweep_of(plan) == (Rectangle(1, 1, 2, 3), "rows", "nw", 8)
     assert plan.tour((0, 1)) == [
         (0, 1), (1, 1), (1, 2), (1, 3), (2, 3), (2, 2), (2, 1), (1, 1), (0, 1)
     ]  # fmt: skip
     # The planner reads the mission's memory, and flies the plain rule without it.
     spec = make_spec((3, 4), (0, 1), 8, None, annotated=annotated)
-    assert fly_mission(SmallLawnmowerPlanner(), spec, _blind) == plan.tour((0, 1))
+    assert fly_mission(SmallLawnmowerPlanner(), spec, blind) == plan.tour((0, 1))
     plain = plan_sweep((3, 4), (0, 1), 8).tour((0, 1))
     off = SmallLawnmowerPlanner(avoid_annotated=False)
-    assert fly_mission(off, spec, _blind) == plain
+    assert fly_mission(off, spec, blind) == plain
     assert fly(SmallLawnmowerPlanner(), (3, 4), (0, 1), 8, None) == plain  # no memory
-
-
-def _blind(cell, energy_left):
-    """The camera before any model exists: no novelty."""
-    return Observation(cell=cell, energy_left=energy_left)
 
 
 def test_small_lawnmower_prefers_the_least_overlap_when_none_is_clean():
@@ -240,35 +257,26 @@ def brute_force_least_annotated(grid_shape, home, energy, area, annotated):
         w = area // h
         for top, left in itertools.product(range(rows - h + 1), range(cols - w + 1)):
             rect = Rectangle(top, left, h, w)
-            gap = max(0, top - home[0], home[0] - rect.bottom)
-            gap += max(0, left - home[1], home[1] - rect.right)
-            if gap > 1:
+            if moves_to(rect, home) > 1:
                 continue
-            for axis, corner in VARIANTS:
-                tour = SweepPlan(rect, axis, corner, 0).tour(home)
-                if len(tour) - 1 <= energy:
-                    n = sum(1 for c in set(tour) if annotated[c])
-                    best = n if best is None else min(best, n)
+            for tour in fitting_tours(rect, home, energy):
+                n = sum(1 for c in set(tour) if annotated[c])
+                best = n if best is None else min(best, n)
     return best
 
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(1, 6), st.integers(1, 7), st.data())
 def test_small_lawnmower_re_flies_the_fewest_annotated_cells(rows, cols, data):
-    home = (data.draw(st.integers(0, rows - 1)), data.draw(st.integers(0, cols - 1)))
-    energy = data.draw(st.integers(0, 30))
+    home, energy = draw_mission(data, rows, cols, max_energy=30)
     seed = data.draw(st.integers(0, 2**16))
     annotated = np.random.default_rng(seed).random((rows, cols)) < data.draw(st.floats(0, 1))
     plain = plan_sweep((rows, cols), home, energy)
     plan = plan_sweep((rows, cols), home, energy, annotated=annotated)
     # Same area, same energy rule; home inside or one move outside an edge.
     assert plan.rect.area == plain.rect.area
-    assert plan.cost == len(plan.tour(home)) - 1 <= energy
-    assert plan.rect.top >= 0 and plan.rect.bottom < rows
-    assert plan.rect.left >= 0 and plan.rect.right < cols
-    gap = max(0, plan.rect.top - home[0], home[0] - plan.rect.bottom)
-    gap += max(0, plan.rect.left - home[1], home[1] - plan.rect.right)
-    assert gap <= 1
+    check_plan(plan, (rows, cols), home, energy)
+    assert moves_to(plan.rect, home) <= 1
     least = brute_force_least_annotated((rows, cols), home, energy, plan.rect.area, annotated)
     assert flown_annotated(plan, home, annotated) == least
     assert least <= flown_annotated(plain, home, annotated)
@@ -326,7 +334,7 @@ def test_big_lawnmower_starts_a_new_sweep_on_a_new_grid():
 @settings(max_examples=30, deadline=None)
 @given(st.integers(1, 7), st.integers(1, 7), st.data())
 def test_big_lawnmower_covers_the_whole_site_over_missions(rows, cols, data):
-    home = (data.draw(st.integers(0, rows - 1)), data.draw(st.integers(0, cols - 1)))
+    home = draw_home(data, rows, cols)
     # Enough to reach any cell and come back, so each mission moves the sweep on.
     energy = 2 * (rows + cols) + data.draw(st.integers(0, 20))
     planner = BigLawnmowerPlanner()

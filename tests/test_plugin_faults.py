@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 
 import numpy as np
 import pytest
+from support_planners import blind, small_spec
 
-import novelmap
-from novelmap import cli
 from novelmap.errors import PlannerError, PluginError, UserError
 from novelmap.flight import fly_mission
-from novelmap.interfaces import Cell, MapData, MissionSpec, Observation, Planner, World
+from novelmap.interfaces import Cell, MapData, Planner, World
 from novelmap.plugin_checks import (
     check_heatmaps,
     check_proba,
@@ -38,56 +38,34 @@ class Returns(Planner):
         return self.todo.pop(0) if self.todo else None
 
 
-class RaisesInStep(Planner):
+def _raising(name: str, where: str, error: Callable[[], BaseException]) -> type[Planner]:
+    """A planner class called ``name`` whose ``where`` (``reset`` or ``step``) raises ``error()``."""
+
     def reset(self, spec):
-        pass
+        if where == "reset":
+            raise error()
 
     def step(self, observation):
-        raise ValueError("no idea where to go")
+        if where == "step":
+            raise error()
+        return None  # pragma: no cover - never reached
+
+    return type(name, (Planner,), {"reset": reset, "step": step})
 
 
-class RaisesInReset(Planner):
-    def reset(self, spec):
-        raise KeyError("alpha")
-
-    def step(self, observation):  # pragma: no cover - never reached
-        return None
-
-
-class RaisesOwnPlannerError(Planner):
-    def reset(self, spec):
-        pass
-
-    def step(self, observation):
-        raise PlannerError("my own rule")
-
-
-class RaisesUserError(Planner):
-    def reset(self, spec):
-        raise UserError("planner.params.axis: bad axis")
-
-    def step(self, observation):  # pragma: no cover - never reached
-        return None
-
-
-class Interrupted(Planner):
-    def reset(self, spec):
-        pass
-
-    def step(self, observation):
-        raise KeyboardInterrupt
-
-
-def observe(cell, energy):
-    return Observation(cell=cell, energy_left=energy)
-
-
-def spec(energy=4, start=(1, 1), shape=(3, 3)):
-    return MissionSpec(grid_shape=shape, start=Cell(*start), energy=energy)
+RaisesInStep = _raising("RaisesInStep", "step", lambda: ValueError("no idea where to go"))
+RaisesInReset = _raising("RaisesInReset", "reset", lambda: KeyError("alpha"))
+RaisesOwnPlannerError = _raising(
+    "RaisesOwnPlannerError", "step", lambda: PlannerError("my own rule")
+)
+RaisesUserError = _raising(
+    "RaisesUserError", "reset", lambda: UserError("planner.params.axis: bad axis")
+)
+Interrupted = _raising("Interrupted", "step", KeyboardInterrupt)
 
 
 def fly(planner, name=LABEL, **kwargs):
-    return fly_mission(planner, spec(**kwargs), observe, name=name)
+    return fly_mission(planner, small_spec(**kwargs), blind, name=name)
 
 
 # -- flight rules, with the plugin's label ----------------------------------------------
@@ -207,7 +185,7 @@ def test_errors_in_observe_are_not_blamed_on_the_planner():
         raise ZeroDivisionError("estimator bug")
 
     with pytest.raises(ZeroDivisionError):
-        fly_mission(Returns((1, 2), (1, 1)), spec(), broken_observe, name=LABEL)
+        fly_mission(Returns((1, 2), (1, 1)), small_spec(), broken_observe, name=LABEL)
 
 
 def test_a_start_outside_the_grid_is_still_refused():
@@ -469,55 +447,43 @@ def raise_plugin_error(*args, **kwargs):
         raise PluginError("step() raised ValueError: no idea where to go", plugin=LABEL) from exc
 
 
-def test_cli_plugin_error_is_one_line_and_exit_3(monkeypatch, capsys):
-    monkeypatch.setattr(novelmap, "run", raise_plugin_error)
-    assert cli.main(["run", "whatever.yaml"]) == 3
-    captured = capsys.readouterr()
-    assert captured.err.splitlines() == [
+def test_cli_plugin_error_is_one_line_and_exit_3(cli_with_run):
+    code, err = cli_with_run(raise_plugin_error)
+    assert code == 3
+    assert err.splitlines() == [
         f"novelmap: error: {LABEL}: step() raised ValueError: no idea where to go"
     ]
-    assert "Traceback" not in captured.err and "bug" not in captured.err
+    assert "Traceback" not in err and "bug" not in err
 
 
-def test_cli_names_the_log_with_the_traceback(monkeypatch, capsys):
-    def broken(*args, **kwargs):
-        exc = PluginError("score() raised IndexError: 9", plugin=WHERE)
-        exc.log_path = "runs/x/log.txt"
-        raise exc
-
-    monkeypatch.setattr(novelmap, "run", broken)
-    assert cli.main(["run", "whatever.yaml"]) == 3
-    assert capsys.readouterr().err.splitlines() == [
+def test_cli_names_the_log_with_the_traceback(cli_with_run):
+    exc = PluginError("score() raised IndexError: 9", plugin=WHERE)
+    exc.log_path = "runs/x/log.txt"
+    code, err = cli_with_run(exc)
+    assert code == 3
+    assert err.splitlines() == [
         f"novelmap: error: {WHERE}: score() raised IndexError: 9 (traceback in runs/x/log.txt)"
     ]
 
 
-def test_cli_keeps_a_multi_line_plugin_message_on_one_line(monkeypatch, capsys):
-    def broken(*args, **kwargs):
-        raise PluginError("first\nsecond\n\tthird", plugin=LABEL)
-
-    monkeypatch.setattr(novelmap, "run", broken)
-    assert cli.main(["run", "whatever.yaml"]) == 3
-    assert capsys.readouterr().err.splitlines() == [f"novelmap: error: {LABEL}: first second third"]
+def test_cli_keeps_a_multi_line_plugin_message_on_one_line(cli_with_run):
+    code, err = cli_with_run(PluginError("first\nsecond\n\tthird", plugin=LABEL))
+    assert code == 3
+    assert err.splitlines() == [f"novelmap: error: {LABEL}: first second third"]
 
 
-def test_cli_planner_error_from_a_real_flight_is_exit_3(monkeypatch, capsys):
-    def run(*args, **kwargs):
-        return fly(Returns("north"))
-
-    monkeypatch.setattr(novelmap, "run", run)
-    assert cli.main(["run", "whatever.yaml"]) == 3
-    err = capsys.readouterr().err
+def test_cli_planner_error_from_a_real_flight_is_exit_3(cli_with_run):
+    code, err = cli_with_run(lambda *args, **kwargs: fly(Returns("north")))
+    assert code == 3
     assert err.splitlines() == [
         f"novelmap: error: {LABEL}: step() returned 'north' (str); "
         "expected a (row, col) cell of two integers or None"
     ]
 
 
-def test_cli_debug_shows_the_traceback_of_plugin_errors(monkeypatch, capsys):
-    monkeypatch.setattr(novelmap, "run", raise_plugin_error)
-    assert cli.main(["--debug", "run", "whatever.yaml"]) == 3
-    err = capsys.readouterr().err
+def test_cli_debug_shows_the_traceback_of_plugin_errors(cli_with_run):
+    code, err = cli_with_run(raise_plugin_error, "--debug", "run", "whatever.yaml")
+    assert code == 3
     assert "Traceback" in err and "ValueError: no idea where to go" in err
     assert "direct cause" in err  # the plugin's own exception is chained
     assert err.splitlines()[-1] == (
@@ -526,15 +492,15 @@ def test_cli_debug_shows_the_traceback_of_plugin_errors(monkeypatch, capsys):
     assert "bug" not in err
 
 
-def test_cli_debug_shows_the_traceback_of_user_errors(monkeypatch, capsys):
+def test_cli_debug_shows_the_traceback_of_user_errors(cli_with_run):
     def broken(*args, **kwargs):
         raise UserError("a.yaml: first problem", "a.yaml: second problem")
 
-    monkeypatch.setattr(novelmap, "run", broken)
-    assert cli.main(["run", "whatever.yaml"]) == 2
-    assert "Traceback" not in capsys.readouterr().err
-    assert cli.main(["--debug", "run", "whatever.yaml"]) == 2
-    err = capsys.readouterr().err
+    code, err = cli_with_run(broken)
+    assert code == 2
+    assert "Traceback" not in err
+    code, err = cli_with_run(broken, "--debug", "run", "whatever.yaml")
+    assert code == 2
     assert "Traceback" in err
     assert err.splitlines()[-2:] == [
         "novelmap: error: a.yaml: first problem",
@@ -542,11 +508,7 @@ def test_cli_debug_shows_the_traceback_of_user_errors(monkeypatch, capsys):
     ]
 
 
-def test_cli_internal_errors_stay_exit_1(monkeypatch, capsys):
-    def broken(*args, **kwargs):
-        raise TypeError("novelmap's own bug")
-
-    monkeypatch.setattr(novelmap, "run", broken)
-    assert cli.main(["run", "whatever.yaml"]) == 1
-    err = capsys.readouterr().err
+def test_cli_internal_errors_stay_exit_1(cli_with_run):
+    code, err = cli_with_run(TypeError("novelmap's own bug"))
+    assert code == 1
     assert "Traceback" in err and "internal error (a bug)" in err

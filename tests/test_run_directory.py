@@ -10,21 +10,14 @@ from pathlib import Path
 
 import pytest
 import yaml
+from support_experiments import TINY_PIPELINE, without_times
 
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.pipeline import run_pipeline
 from novelmap.results import CRASH_ENV, MARKER, RunStore
 
-TINY = {
-    "world": {"name": "synthetic", "params": {"height": 256, "width": 256, "seed": 1}},
-    "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
-    "missions": {"count": 3, "energy": 6, "cell_size": 64},
-    "threads": 1,
-}
-
-
-def _without_times(records):
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in records]
+#: The tiny pipeline, three missions.
+TINY = {**TINY_PIPELINE, "missions": {**TINY_PIPELINE["missions"], "count": 3}}
 
 
 def snapshot(root: Path) -> dict[str, bytes]:
@@ -163,7 +156,7 @@ def test_a_cut_last_line_of_metrics_is_redone(finished, tmp_path):
     assert [r["mission"] for r in RunStore(run).records()] == [1, 2]
     # Missions 1 and 2 keep their state (mission 2's) as if the kill came mid-commit.
     resumed = run_pipeline(TINY, out=run)
-    assert _without_times(resumed.records) == _without_times(finished.records)
+    assert without_times(resumed.records) == without_times(finished.records)
 
 
 @pytest.mark.parametrize(
@@ -245,7 +238,7 @@ def _run_cli(config: Path, out: Path, env_extra=None, kill_after: float | None =
 
 def _outcome(run: Path) -> dict:
     store = RunStore(run)
-    records = _without_times(store.records())
+    records = without_times(store.records())
     missions = {}
     for r in records:
         m = r["mission"]

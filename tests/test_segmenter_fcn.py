@@ -13,7 +13,7 @@ import pytest
 import torch
 import torch.utils.deterministic
 from pydantic import ValidationError
-from support_segmenters import textured_cells
+from support_segmenters import fit_recording_epochs, textured_cells
 
 from novelmap import hookspecs
 from novelmap.errors import UserError
@@ -117,15 +117,8 @@ def test_overfits_a_tiny_textured_set(textured):
     seg = FCNSegmenter(
         width=0.125, epochs=30, batch_size=4, val_fraction=0, augment=False, dropout=0, lr=3e-3
     )
-    losses: list[float] = []
-    seg.fit(
-        images,
-        labels,
-        n_classes=2,
-        ignore_index=IGNORE,
-        seed=0,
-        on_epoch=lambda e, loss: losses.append(loss),
-    )
+    _, calls = fit_recording_epochs(seg, images, labels, 2, IGNORE)
+    losses = [loss for _, loss in calls]
     assert losses[0] == pytest.approx(math.log(2), abs=1e-4)  # zero-initialised scores
     assert losses[-1] < 0.1 * losses[0]
     accuracy = (seg.predict_proba(images).argmax(axis=-1) == labels).mean()
@@ -163,16 +156,8 @@ def test_ignored_pixels_are_not_learned(textured):
 
 def test_on_epoch_and_history():
     images, labels = random_pool(6, 32, 3)
-    calls: list[tuple[int, float]] = []
     seg = FCNSegmenter(**{**QUICK, "epochs": 3})
-    seg.fit(
-        images,
-        labels,
-        n_classes=3,
-        ignore_index=IGNORE,
-        seed=0,
-        on_epoch=lambda e, loss: calls.append((e, loss)),
-    )
+    _, calls = fit_recording_epochs(seg, images, labels, 3, IGNORE)
     assert [e for e, _ in calls] == [1, 2, 3]
     assert [h["loss"] for h in seg.history_] == [loss for _, loss in calls]
     assert [h["steps"] for h in seg.history_] == [3, 6, 9]  # 6 cells, batches of 2

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support_segmenters import NearestClassMeanSegmenter, textured_cells
+from support_segmenters import NearestClassMeanSegmenter, fit_recording_epochs, textured_cells
 
 from novelmap.errors import UserError
 from novelmap.evaluation import evaluate_map
@@ -26,15 +26,7 @@ def coloured(n: int, size: int, seed: int = 0, noise: float = 0.05):
 def test_fits_and_predicts_coloured_classes():
     images, labels = coloured(6, 32)
     labels[:, :4] = IGNORE
-    losses = []
-    seg = NearestClassMeanSegmenter().fit(
-        images,
-        labels,
-        n_classes=3,
-        ignore_index=IGNORE,
-        seed=0,
-        on_epoch=lambda e, loss: losses.append((e, loss)),
-    )
+    seg, losses = fit_recording_epochs(NearestClassMeanSegmenter(), images, labels, 3, IGNORE)
     assert isinstance(seg, Segmenter)
     np.testing.assert_allclose(seg.means_, COLOURS, atol=0.01)
     test_images, test_labels = coloured(2, 32, seed=1)

@@ -3,38 +3,24 @@
 from __future__ import annotations
 
 import pytest
+from support_planners import Scripted, small_spec
 
 from novelmap.errors import PlannerError
 from novelmap.flight import Flight, fly_mission
-from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
-
-
-class Scripted(Planner):
-    def __init__(self, moves):
-        self.moves = [Cell(*m) for m in moves]
-
-    def reset(self, spec):
-        self.todo = list(self.moves)
-
-    def step(self, observation):
-        return self.todo.pop(0) if self.todo else None
-
-
-def spec(energy=4, start=(1, 1), shape=(3, 3)):
-    return MissionSpec(grid_shape=shape, start=Cell(*start), energy=energy)
+from novelmap.interfaces import Cell, Observation
 
 
 def test_step_by_step_is_the_same_flight_as_fly_mission():
     moves = [(1, 2), (2, 2), (2, 1), (1, 1)]
     flight = Flight(Scripted(moves))
-    here, seen = flight.start(spec(energy=6)), []
+    here, seen = flight.start(small_spec(energy=6)), []
     while not flight.over:
         seen.append((here, flight.energy))
         here = flight.advance(Observation(here, flight.energy))
     observed = []
     path = fly_mission(
         Scripted(moves),
-        spec(energy=6),
+        small_spec(energy=6),
         lambda cell, energy: observed.append((cell, energy)) or Observation(cell, energy),
     )
     assert flight.path == path == [(1, 1), (1, 2), (2, 2), (2, 1), (1, 1)]
@@ -44,7 +30,7 @@ def test_step_by_step_is_the_same_flight_as_fly_mission():
 
 def test_the_last_unit_of_energy_leads_home_and_ends_the_flight():
     flight = Flight(Scripted([(0, 1), (1, 1), (0, 1)]))
-    flight.start(spec(energy=2))
+    flight.start(small_spec(energy=2))
     assert flight.advance(Observation(Cell(1, 1), 2)) == (0, 1) and not flight.over
     assert flight.advance(Observation(Cell(0, 1), 1)) == (1, 1) and flight.over
     assert flight.energy == 0
@@ -54,7 +40,7 @@ def test_the_last_unit_of_energy_leads_home_and_ends_the_flight():
 
 def test_a_broken_rule_leaves_the_flight_where_it_was():
     flight = Flight(Scripted([(1, 2), (2, 0)]), name="planner plugin 'scripted' (distribution 't')")
-    flight.start(spec())
+    flight.start(small_spec())
     flight.advance(Observation(Cell(1, 1), 4))
     with pytest.raises(PlannerError, match=r"jumped: \(1, 2\) -> \(2, 0\)") as info:
         flight.advance(Observation(Cell(1, 2), 3))
@@ -67,4 +53,4 @@ def test_a_flight_must_be_started_and_start_on_the_grid():
     with pytest.raises(RuntimeError, match="start"):
         Flight(Scripted([])).advance(Observation(Cell(0, 0), 1))
     with pytest.raises(PlannerError, match="outside the 3 x 3 grid"):
-        Flight(Scripted([])).start(spec(start=(3, 0)))
+        Flight(Scripted([])).start(small_spec(start=(3, 0)))

@@ -77,60 +77,23 @@ def _add(
 def matrix_dir(tmp_path_factory):
     # Written once: the tests only read it (and one writes the summary files).
     root, runs = tmp_path_factory.mktemp("summary") / "m", []
-    tree = {"water": 1, "grass": 1, "tree": 2}
-    _add(
-        runs,
-        root,
-        "ipp",
-        0,
-        [0.3, 0.5, 0.6],
-        [10, 20, 30],
-        [[(0, 0)], [(0, 0), (0, 1)], [(1, 1)]],
-        pixels=tree,
-    )
-    _add(
-        runs,
-        root,
-        "ipp",
-        1,
-        [0.4, 0.6, 0.7],
-        [10, 20, 30],
-        [[(1, 1)], [(0, 0), (1, 0)], [(0, 1)]],
-        pixels=tree,
-    )
-    _add(
-        runs,
-        root,
-        "ipp",
-        2,
-        [0.2, 0.4, 0.5],
-        [10, 20, 30],
-        [[(0, 0)], [(1, 1)], [(0, 1)]],
-        pixels=tree,
-    )
-    _add(runs, root, "ipp", 3, [0.9], [10], complete=False)  # interrupted: left out
-    only_trees = {"water": 0, "grass": 0, "tree": 5}
-    for seed in (0, 1):
-        _add(
-            runs,
-            root,
-            "small_lawnmower",
-            seed,
-            [0.3, 0.4, 0.5],
-            [10, 20, 40],
-            [[(0, 0)], [(1, 1)], [(1, 1)]],
-            pixels=only_trees,
-        )
-        _add(
-            runs,
-            root,
-            "oracle",
-            seed,
-            [0.5, 0.7, 0.8],
-            [10, 20, 30],
-            [[(0, 0)], [(0, 0), (1, 0)], [(0, 1)]],
-        )
-    _add(runs, root, "big_lawnmower", 0, [0.2, 0.3, 0.55], [10, 20, 30], novelty=False)
+    mixed = {"pixels": {"water": 1, "grass": 1, "tree": 2}}
+    trees = {"pixels": {"water": 0, "grass": 0, "tree": 5}}
+    swept = [[(0, 0)], [(1, 1)], [(1, 1)]]  # the cells each lawnmower mission collects
+    # planner, seed, mIoU and labelled images after each mission, cells collected, options
+    table = [
+        ("ipp", 0, [0.3, 0.5, 0.6], [10, 20, 30], [[(0, 0)], [(0, 0), (0, 1)], [(1, 1)]], mixed),
+        ("ipp", 1, [0.4, 0.6, 0.7], [10, 20, 30], [[(1, 1)], [(0, 0), (1, 0)], [(0, 1)]], mixed),
+        ("ipp", 2, [0.2, 0.4, 0.5], [10, 20, 30], [[(0, 0)], [(1, 1)], [(0, 1)]], mixed),
+        ("ipp", 3, [0.9], [10], None, {"complete": False}),  # interrupted: left out
+        ("small_lawnmower", 0, [0.3, 0.4, 0.5], [10, 20, 40], swept, trees),
+        ("oracle", 0, [0.5, 0.7, 0.8], [10, 20, 30], [[(0, 0)], [(0, 0), (1, 0)], [(0, 1)]], {}),
+        ("small_lawnmower", 1, [0.3, 0.4, 0.5], [10, 20, 40], swept, trees),
+        ("oracle", 1, [0.5, 0.7, 0.8], [10, 20, 30], [[(0, 0)], [(0, 0), (1, 0)], [(0, 1)]], {}),
+        ("big_lawnmower", 0, [0.2, 0.3, 0.55], [10, 20, 30], None, {"novelty": False}),
+    ]
+    for *run, options in table:
+        _add(runs, root, *run, **options)
     write_matrix(root, runs, description="hand-made")
     return root
 

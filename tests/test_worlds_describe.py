@@ -18,6 +18,7 @@ import tifffile
 from support_worlds import (
     RIT18_SHAPE,
     RIT18_VAL_SHAPE,
+    class_thirds,
     ramp_image,
     rit18_arrays,
     write_huge_tiff,
@@ -28,6 +29,8 @@ from support_worlds import (
     write_rit18_v73,
     write_tiff,
 )
+from support_worlds import THIRDS_NAMES as NAMES
+from support_worlds import ortho_world as ortho
 
 import novelmap_worlds.orthomosaic as ortho_module
 import novelmap_worlds.raster as raster_module
@@ -35,25 +38,16 @@ import novelmap_worlds.rit18 as rit18_module
 import novelmap_worlds.synthetic as synthetic_module
 from novelmap.errors import UserError
 from novelmap.interfaces import MapInfo, WorldInfo
-from novelmap_worlds.orthomosaic import OrthomosaicParams, OrthomosaicWorld
 from novelmap_worlds.raster import raster_header, read_raster, readers
 from novelmap_worlds.rit18 import Rit18Params, Rit18World
 from novelmap_worlds.scene import CLASS_NAMES
 from novelmap_worlds.synthetic import SyntheticParams, SyntheticWorld
 
-NAMES = ["other", "grass", "water"]
 SHAPE = (40, 48)
 
 
 def class_ids(shape=SHAPE) -> np.ndarray:
-    ids = np.zeros(shape, np.uint8)
-    ids[:, shape[1] // 3 :] = 1
-    ids[:, 2 * shape[1] // 3 :] = 2
-    return ids
-
-
-def ortho(**params) -> OrthomosaicWorld:
-    return OrthomosaicWorld(**OrthomosaicParams(**params).model_dump())
+    return class_thirds(shape)
 
 
 def rit18(path, **params) -> Rit18World:

@@ -19,11 +19,14 @@ import pytest
 from support_worlds import (
     GEO_CRS,
     GEO_TRANSFORM,
+    class_thirds,
     ramp_image,
     write_geotiff,
     write_png,
     write_tiff,
 )
+from support_worlds import THIRDS_NAMES as NAMES
+from support_worlds import ortho_world as ortho
 
 import novelmap.windowed as windowed_module
 from novelmap.errors import UserError
@@ -32,30 +35,20 @@ from novelmap.interfaces import MapInfo, WorldInfo
 from novelmap.plugin_checks import check_world
 from novelmap.preflight import map_bytes
 from novelmap.windowed import WindowedRaster, any_labelled, blocks, is_lazy, thumbnail
-from novelmap_worlds.orthomosaic import OrthomosaicParams, OrthomosaicWorld
 
-NAMES = ["other", "grass", "water"]
 SHAPE = (150, 130)  # not a multiple of the cell size: the pad border has partial cells
 LAZY, EAGER = "0", str(1 << 50)
 
 
 def class_ids(shape=SHAPE) -> np.ndarray:
     """0 / 1 / 2 in vertical thirds, 255 (unlabelled) in row 3."""
-    ids = np.zeros(shape, np.uint8)
-    ids[:, shape[1] // 3 :] = 1
-    ids[:, 2 * shape[1] // 3 :] = 2
-    ids[3] = 255
-    return ids
+    return class_thirds(shape, unlabelled_row=3)
 
 
 def survey_image(shape=SHAPE, bands=4, dtype=np.uint16) -> np.ndarray:
     image = ramp_image(shape, bands, dtype) * (50 if dtype == np.uint16 else 1) + 1
     image[:, :7] = 0  # no data on the left edge (nodata = 0)
     return image.astype(dtype)
-
-
-def ortho(**params) -> OrthomosaicWorld:
-    return OrthomosaicWorld(**OrthomosaicParams(**params).model_dump())
 
 
 @pytest.fixture

@@ -4,27 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support_worlds import ramp_image, write_png, write_tiff
+from support_worlds import THIRDS_NAMES as NAMES
+from support_worlds import class_thirds, ortho_world, ramp_image, write_png, write_tiff
 
 from novelmap.errors import UserError
-from novelmap_worlds.orthomosaic import OrthomosaicParams, OrthomosaicWorld, parse_colour
+from novelmap_worlds.orthomosaic import parse_colour
 from novelmap_worlds.raster import fit_scaling, read_raster, readers
 
-NAMES = ["other", "grass", "water"]
 SHAPE = (40, 48)
 
 
 def class_ids(shape=SHAPE) -> np.ndarray:
     """0 / 1 / 2 in vertical thirds, 255 (unlabelled) in the top row."""
-    ids = np.zeros(shape, np.uint8)
-    ids[:, shape[1] // 3 :] = 1
-    ids[:, 2 * shape[1] // 3 :] = 2
-    ids[0] = 255
-    return ids
+    return class_thirds(shape, unlabelled_row=0)
 
 
 def load(**params):
-    return OrthomosaicWorld(**OrthomosaicParams(**params).model_dump()).load()
+    return ortho_world(**params).load()
 
 
 @pytest.fixture

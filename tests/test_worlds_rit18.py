@@ -144,64 +144,53 @@ def test_not_a_mat_file(tmp_path):
         load(path)
 
 
-def test_wrong_band_count(tmp_path):
-    path = tmp_path / "bands.mat"
-    scipy.io.savemat(
-        str(path),
-        {"train_data": np.ones((6, 4, 5), np.uint16), "train_labels": np.zeros((4, 5), np.uint8)},
-    )
+def _ramp() -> np.ndarray:
+    """Seven bands of 4 x 5 px, every value different (no band is constant)."""
+    return np.arange(140, dtype=np.uint16).reshape(7, 4, 5) + 1
+
+
+def _with(array: np.ndarray, index, value) -> np.ndarray:
+    changed = array.copy()
+    changed[index] = value
+    return changed
+
+
+@pytest.mark.parametrize(
+    ("data", "labels", "problem"),
+    [
+        pytest.param(
+            np.ones((6, 4, 5), np.uint16),
+            np.zeros((4, 5), np.uint8),
+            "variable train_data has shape (6, 4, 5); expected (7, height, width)",
+            id="wrong-band-count",
+        ),
+        pytest.param(
+            np.ones((7, 4, 5), np.uint16),
+            np.zeros((5, 4), np.uint8),
+            "variable train_labels has shape (5, 4); expected (4, 5) like train_data",
+            id="labels-of-another-size",
+        ),
+        pytest.param(
+            _ramp(),
+            _with(np.zeros((4, 5), np.uint8), (1, 1), 19),
+            "train_labels: label values 19 are outside the class table (expected 0..18)",
+            id="label-outside-the-class-table",
+        ),
+        pytest.param(
+            _with(_ramp(), 2, 500),
+            np.zeros((4, 5), np.uint8),
+            "train_data: band 3 is constant (500 everywhere); expected an image band "
+            "with content (drop empty bands with the bands parameter)",
+            id="constant-band",
+        ),
+    ],
+)
+def test_bad_survey_variables_are_one_line(tmp_path, data, labels, problem):
+    path = tmp_path / "bad.mat"
+    scipy.io.savemat(str(path), {"train_data": data, "train_labels": labels})
     with pytest.raises(UserError) as err:
         load(path, calibration=False)
-    assert (
-        str(err.value)
-        == f"rit18: {path} variable train_data has shape (6, 4, 5); expected (7, height, width)"
-    )
-
-
-def test_labels_of_another_size(tmp_path):
-    path = tmp_path / "sizes.mat"
-    scipy.io.savemat(
-        str(path),
-        {"train_data": np.ones((7, 4, 5), np.uint16), "train_labels": np.zeros((5, 4), np.uint8)},
-    )
-    with pytest.raises(UserError) as err:
-        load(path, calibration=False)
-    assert (
-        str(err.value)
-        == f"rit18: {path} variable train_labels has shape (5, 4); expected (4, 5) like train_data"
-    )
-
-
-def test_label_outside_the_class_table(tmp_path):
-    path = tmp_path / "labels.mat"
-    labels = np.zeros((4, 5), np.uint8)
-    labels[1, 1] = 19
-    scipy.io.savemat(
-        str(path),
-        {
-            "train_data": np.arange(140, dtype=np.uint16).reshape(7, 4, 5) + 1,
-            "train_labels": labels,
-        },
-    )
-    with pytest.raises(UserError) as err:
-        load(path, calibration=False)
-    assert (
-        str(err.value)
-        == f"rit18: {path} train_labels: label values 19 are outside the class table (expected 0..18)"
-    )
-
-
-def test_constant_band(tmp_path):
-    path = tmp_path / "flat.mat"
-    data = np.arange(140, dtype=np.uint16).reshape(7, 4, 5) + 1
-    data[2] = 500
-    scipy.io.savemat(str(path), {"train_data": data, "train_labels": np.zeros((4, 5), np.uint8)})
-    with pytest.raises(UserError) as err:
-        load(path, calibration=False)
-    assert str(err.value) == (
-        f"rit18: {path} train_data: band 3 is constant (500 everywhere); expected an image band "
-        "with content (drop empty bands with the bands parameter)"
-    )
+    assert str(err.value) == f"rit18: {path} {problem}"
 
 
 def test_params_validation():
