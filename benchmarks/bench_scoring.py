@@ -80,7 +80,7 @@ def run(case: dict, options) -> dict:
     out["forward_proba"] = timed(lambda: seg.predict_proba(image), r)
 
     flow = FlowNovelty(max_steps=case["flow_max_steps"])
-    _, out["flow_fit_s"] = timed_once(lambda: flow.fit(pool, seg, grid=grid, seed=0))
+    _, out["flow_fit_s"] = timed_once(lambda: flow.fit(pool, seg, seed=0))
     out["flow_fit_vectors"] = int(flow.pool_size_)
     out["flow_fit_steps"] = int(flow.training_log_.steps)
     out["flow_fit_epochs"] = int(flow.training_log_.epochs)
@@ -107,15 +107,17 @@ def run(case: dict, options) -> dict:
         lever = FlowNovelty(max_steps=5, **params).fit_vectors(pool_vectors, seed=0)
         out["flow_levers"][name] = timed(lambda e=lever: e.novelty(vectors), r)
 
-    softmax = SoftmaxNovelty().fit(pool, seg, grid=grid, seed=0)
+    softmax = SoftmaxNovelty().fit(pool, seg, seed=0)
     out["softmax_score"] = timed(lambda: softmax.score(image, [cell]), r)
-    random = RandomNovelty().fit(pool, seg, grid=grid, seed=0)
+    random = RandomNovelty()
+    random.prepare(grid.shape)
+    random.fit(pool, seg, seed=0)
     out["random_score"] = timed(lambda: random.score(image, [cell]), r)
     # The peer's estimator: 50 Monte-Carlo dropout passes (its default), and 10.
     for samples in (50, 10):
-        mcd = MCDropoutNovelty(samples=samples).fit(pool, seg, grid=grid, seed=0)
+        mcd = MCDropoutNovelty(samples=samples).fit(pool, seg, seed=0)
         out[f"mc_dropout{samples}_score"] = timed(lambda m=mcd: m.score(image, [cell]), r)
-    knn = KNNNovelty().fit(pool, seg, grid=grid, seed=0)
+    knn = KNNNovelty().fit(pool, seg, seed=0)
     out["knn_pool_vectors"] = int(knn.pool_size_)
     out["knn_vectors"] = timed(lambda: knn.novelty(vectors), r)
     out["knn_score"] = timed(lambda: knn.score(image, [cell]), r)

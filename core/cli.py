@@ -41,13 +41,13 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    result = novelmap.run(
-        args.config,
-        out=args.out,
-        overrides=args.overrides,
-        progress=not args.quiet,
-        fresh=args.fresh,
-    )
+    from novelmap.progress import terminal_reporter
+    from novelmap.registry import get_registry
+
+    # The progress line is a plugin (as pytest's terminal reporter), registered for
+    # this run on the plugin manager the run reports to, and unregistered after it.
+    with terminal_reporter(get_registry().pm, enabled=not args.quiet):
+        result = novelmap.run(args.config, out=args.out, overrides=args.overrides, fresh=args.fresh)
     if not args.quiet:
         for r in result.records:
             print(

@@ -23,7 +23,6 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 if TYPE_CHECKING:
-    from novelmap.grid import Grid
     from novelmap.windowed import WindowedRaster
 
 
@@ -258,19 +257,27 @@ class LabelledPool:
 class NoveltyEstimator(ABC):
     """Scores images into patch-wise novelty heatmaps; **higher = more novel**.
 
-    ``fit`` is called after every mission with the labelled pool and the freshly
-    trained segmenter; ``score`` then runs on every image the drone takes.
-    Estimators that need the segmenter at scoring time keep it from ``fit``.
+    ``prepare`` is called once, before the first ``fit``, with the survey
+    grid's shape; ``fit`` is called after every mission with the labelled pool
+    and the freshly trained segmenter; ``score`` then runs on every image the
+    drone takes. Estimators that need the segmenter at scoring time keep it
+    from ``fit``.
     """
 
     #: ``"control"`` for an estimator that ignores the images (the random
     #: field), so that summaries can tell planner from estimator; else ``None``.
     role: str | None = None
 
+    def prepare(self, grid_shape: tuple[int, int]) -> None:
+        """Learn the map's geometry: called once on a fresh estimator, before its first
+        ``fit``, with the survey grid's shape ``(rows, cols)`` in cells (a resumed run
+        builds a fresh estimator, so it is called there too). Only estimators whose
+        heatmaps depend on where a cell lies need it (the random control draws its
+        field over the whole grid). Default: nothing."""
+        return None
+
     @abstractmethod
-    def fit(
-        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
-    ) -> NoveltyEstimator:
+    def fit(self, pool: LabelledPool, segmenter: Segmenter, *, seed: int) -> NoveltyEstimator:
         """Learn what is familiar from ``pool``; return self."""
 
     @abstractmethod

@@ -55,9 +55,10 @@ from novelmap.interfaces import (
 )
 from novelmap.plugin_checks import check_heatmaps, check_world, guard, one_line, plugin_label
 from novelmap.preflight import RunPlan, preflight
-from novelmap.progress import Progress
+from novelmap.progress import terminal_reporter
 from novelmap.records import MissionRecord
 from novelmap.registry import Registry, get_registry
+from novelmap.reporting import MissionEvents, RunEvents
 from novelmap.results import RunStore, json_safe, write_json, write_npz
 from novelmap.scoring import NoveltyField, score_map
 from novelmap.seeding import derive_rng, derive_seed
@@ -179,7 +180,7 @@ class MissionLoop:
         config: PipelineConfig,
         registry: Registry,
         store: RunStore | None,
-        progress: Progress,
+        progress: MissionEvents,
         plan: RunPlan,
         world: World | None = None,
     ):
@@ -193,6 +194,9 @@ class MissionLoop:
         # prediction and embedding share one forward pass per batch.
         self.shared = SharedForward(self.segmenter)
         self.estimator = self._build(registry, "novelty", config.novelty)
+        # Once, before the estimator's first fit: the survey grid's shape.
+        with guard(self.label(self.estimator), "prepare()"):
+            self.estimator.prepare(self.grid.shape)
         self.planner = self._build(registry, "planner", config.planner)
         self.bootstrap = self._build(registry, "planner", None, config.missions.bootstrap_planner)
         self.pool_cells: list[Cell] = []
@@ -628,7 +632,6 @@ class MissionLoop:
             self.estimator.fit(
                 pool,
                 self.shared,
-                grid=self.grid,
                 seed=derive_seed(self.config.seed, mission, "novelty"),
             )
 
@@ -781,31 +784,37 @@ def _run_locked(
             "choose another --out or pass --fresh to replace it"
         )
     done = store.mission_records()
-    bar = Progress(cfg.missions.count, enabled=progress)
-    begun = False
-    try:
-        with _torch_threads(cfg.threads):
-            loop = MissionLoop(cfg, registry, store, bar, plan)
-            if done:
-                loop.restore(done)
-                bar.skip(len(done))
-            # Everything is read and checked: from here on the run writes.
-            store.tidy(len(done))
-            roles = {
-                "planner": getattr(loop.planner, "role", None),
-                "novelty": getattr(loop.estimator, "role", None),
-            }
-            store.begin(cfg.to_dict(), digest, novelmap.__version__, roles)
-            begun = True
-            for mission in range(len(done) + 1, cfg.missions.count + 1):
-                record = loop.run_mission(mission)
-                with guard("a novelmap_mission_finished hook", "novelmap_mission_finished"):
-                    registry.pm.hook.novelmap_mission_finished(record=record)
-                bar.mission_done(record.miou)
-    except PluginError as exc:
-        if begun:
-            exc.log_path = str(store.append_log(traceback.format_exc()))
-        raise
-    finally:
-        bar.close()
-    store.finish()
+    # What the run reports goes through the reporter hooks: the progress line is
+    # the terminal reporter plugin, registered for this run only.
+    events = RunEvents(registry.pm)
+    run_dir = str(store.root)
+    begun, status = False, "failed"
+    with terminal_reporter(registry.pm, enabled=progress):
+        try:
+            events.run_started(run_dir, cfg.missions.count, len(done))
+            with _torch_threads(cfg.threads):
+                loop = MissionLoop(cfg, registry, store, events, plan)
+                if done:
+                    loop.restore(done)
+                # Everything is read and checked: from here on the run writes.
+                store.tidy(len(done))
+                roles = {
+                    "planner": getattr(loop.planner, "role", None),
+                    "novelty": getattr(loop.estimator, "role", None),
+                }
+                store.begin(cfg.to_dict(), digest, novelmap.__version__, roles)
+                begun = True
+                for mission in range(len(done) + 1, cfg.missions.count + 1):
+                    record = loop.run_mission(mission)
+                    events.mission_finished(record)
+            store.finish()
+            status = "complete"
+        except PluginError as exc:
+            if begun:
+                exc.log_path = str(store.append_log(traceback.format_exc()))
+            raise
+        except KeyboardInterrupt:
+            status = "interrupted"
+            raise
+        finally:
+            events.run_finished(run_dir, status)

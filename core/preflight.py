@@ -22,7 +22,7 @@ from novelmap.plugin_checks import guard, plugin_label
 from novelmap.registry import Registry
 from novelmap.starts import mission_start
 
-#: At most 255 classes: predictions are stored as uint8 with 255 for "ignore".
+#: Class ids 0..253: predictions are stored as uint8, with 255 for nodata and ignore.
 MAX_CLASSES = 254
 
 
@@ -90,7 +90,8 @@ def preflight(cfg: PipelineConfig, registry: Registry) -> RunPlan:
     ms, ev = cfg.missions, cfg.evaluation
     if len(info.class_names) > MAX_CLASSES:
         errors.append(
-            f"world: {len(info.class_names)} classes; at most {MAX_CLASSES} are supported"
+            f"world: {len(info.class_names)} classes; at most {MAX_CLASSES} are supported "
+            "(predictions are stored as uint8 class ids, with 255 for nodata)"
         )
     if ms.margin > ms.cell_size:
         errors.append(

@@ -118,6 +118,18 @@ def _declared_params(factory: Callable[..., Any]) -> type[BaseModel] | None:
     return None
 
 
+def new_plugin_manager() -> pluggy.PluginManager:
+    """An empty PluginManager with novelmap's hookspecs.
+
+    ``novelmap_addhooks`` is called (historically) for every plugin registered
+    on it from now on, so a plugin's own hookspecs are added as it is registered.
+    """
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    pm.hook.novelmap_addhooks.call_historic(kwargs={"pluginmanager": pm})
+    return pm
+
+
 def make_plugin_manager(
     autoload: bool | None = None,
 ) -> tuple[pluggy.PluginManager, dict[str, str]]:
@@ -127,11 +139,13 @@ def make_plugin_manager(
     With autoload off (``NOVELMAP_DISABLE_PLUGIN_AUTOLOAD`` set) only the entry
     points of novelmap's own distribution are loaded: the built-ins go through
     exactly the same path as third-party plugins, they are just not filtered out.
+    Hooks that plugins declare (``novelmap_addhooks``, e.g. the experiment
+    application's ``novelmap_register_executors``) are known before the check
+    that every implemented hook is declared.
     """
     if autoload is None:
         autoload = not os.environ.get(DISABLE_AUTOLOAD_ENV)
-    pm = pluggy.PluginManager(hookspecs.PROJECT)
-    pm.add_hookspecs(hookspecs)
+    pm = new_plugin_manager()
     provided_by: dict[str, str] = {}
     for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         dist = ep.dist.name if ep.dist is not None else "?"

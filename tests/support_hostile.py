@@ -230,7 +230,7 @@ class UnsavableState(_Walker):
 
 
 class _Estimator(NoveltyEstimator):
-    def fit(self, pool, segmenter, *, grid, seed):
+    def fit(self, pool, segmenter, *, seed):
         return self
 
     def heat(self, n: int) -> np.ndarray:
@@ -255,7 +255,7 @@ class AllNaN(_Estimator):
 
 
 class FitRaises(_Estimator):
-    def fit(self, pool, segmenter, *, grid, seed):
+    def fit(self, pool, segmenter, *, seed):
         raise ZeroDivisionError("empty pool statistics")
 
     def score(self, images, cells):  # pragma: no cover - never reached

@@ -20,7 +20,6 @@ from __future__ import annotations
 import numpy as np
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, Segmenter
 
 #: Class colours: 0 "soil" (red), 1 "grass" (green), 2 "water" (blue). Blue is
@@ -137,12 +136,6 @@ def pool_of(images: np.ndarray, labels: np.ndarray) -> LabelledPool:
     """A labelled pool whose cells are numbered along the first grid row."""
     cells = tuple(Cell(0, i) for i in range(len(images)))
     return LabelledPool(cells=cells, images=images, labels=labels)
-
-
-def grid_for(pool_or_n: LabelledPool | int, cell_size: int = 128) -> Grid:
-    """A one-row grid wide enough for the pool's cells."""
-    n = pool_or_n if isinstance(pool_or_n, int) else len(pool_or_n)
-    return Grid(rows=1, cols=max(n, 1), cell_size=cell_size)
 
 
 def unseen_class_case(

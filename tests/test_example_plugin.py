@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import inspect
 import json
-import os
-import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -23,9 +20,9 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
+from support_examples import install_examples, run_python
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, Segmenter
 from novelmap.registry import get_registry
 
@@ -34,9 +31,6 @@ sys.path.insert(0, str(EXAMPLE / "src"))
 
 from novelmap_mahalanobis.estimator import MahalanobisNovelty, MahalanobisParams  # noqa: E402
 from novelmap_mahalanobis.gaussian import fit_gaussian, ledoit_wolf_shrinkage  # noqa: E402
-
-GRID = Grid(rows=4, cols=4, cell_size=8)
-
 
 # -- the statistics ----------------------------------------------------------------
 
@@ -199,7 +193,7 @@ def _pool(n: int = 12, size: int = 8, bands: int = 3, seed: int = 0) -> Labelled
 
 def test_score_gives_patch_heatmaps_where_the_novel_patch_is_highest():
     pool = _pool()
-    est = MahalanobisNovelty(shrinkage=0.1).fit(pool, BlockMeanSegmenter(), grid=GRID, seed=0)
+    est = MahalanobisNovelty(shrinkage=0.1).fit(pool, BlockMeanSegmenter(), seed=0)
     image = np.full((1, 8, 8, 3), 0.5, np.float32)
     image[0, 4:, :4] = [1.0, 0.0, 1.0]  # the bottom-left 4 x 4 block: a colour never seen
     heat = est.score(image, [Cell(0, 0)])
@@ -210,18 +204,18 @@ def test_score_gives_patch_heatmaps_where_the_novel_patch_is_highest():
 
 def test_fit_embeds_the_default_layer_unless_one_is_given():
     seg = BlockMeanSegmenter()
-    est = MahalanobisNovelty().fit(_pool(), seg, grid=GRID, seed=0)
+    est = MahalanobisNovelty().fit(_pool(), seg, seed=0)
     est.score(_pool(n=2).images, [Cell(0, 0), Cell(0, 1)])
     assert est.layer_ == "blocks" and set(seg.layers_asked) == {"blocks"}
     seg = BlockMeanSegmenter()
-    MahalanobisNovelty(layer="conv4_1").fit(_pool(), seg, grid=GRID, seed=0)
+    MahalanobisNovelty(layer="conv4_1").fit(_pool(), seg, seed=0)
     assert set(seg.layers_asked) == {"conv4_1"}
 
 
 def test_fit_embeds_in_batches_and_pools_every_patch():
     seg = BlockMeanSegmenter()
     est = MahalanobisNovelty(embed_batch_size=5, max_vectors=None)
-    est.fit(_pool(n=12), seg, grid=GRID, seed=0)
+    est.fit(_pool(n=12), seg, seed=0)
     assert len(seg.layers_asked) == 3  # 5 + 5 + 2 images
     assert est.n_vectors_ == 12 * 2 * 2
 
@@ -244,7 +238,7 @@ def test_fitting_twice_with_the_same_seed_gives_identical_scores():
     cells = [Cell(0, i) for i in range(3)]
     scores = [
         MahalanobisNovelty(max_vectors=20)
-        .fit(_pool(), BlockMeanSegmenter(), grid=GRID, seed=4)
+        .fit(_pool(), BlockMeanSegmenter(), seed=4)
         .score(images, cells)
         for _ in range(2)
     ]
@@ -265,14 +259,14 @@ def test_estimator_errors_say_what_went_wrong():
     with pytest.raises(RuntimeError, match="score called before fit"):
         est.score(_pool(n=1).images, [Cell(0, 0)])
     empty = LabelledPool((), np.zeros((0, 8, 8, 3), np.float32), np.zeros((0, 8, 8), np.int64))
-    with pytest.raises(UserError, match="the labelled pool is empty"):
-        est.fit(empty, BlockMeanSegmenter(), grid=GRID, seed=0)
+    with pytest.raises(UserError, match=r"fit \(labelled pool\): no images; expected at least one"):
+        est.fit(empty, BlockMeanSegmenter(), seed=0)
     with pytest.raises(UserError, match=r"embed returned shape \(2, 2, 3\) for 12 images"):
-        est.fit(_pool(), BrokenSegmenter(np.zeros((2, 2, 3))), grid=GRID, seed=0)
+        est.fit(_pool(), BrokenSegmenter(np.zeros((2, 2, 3))), seed=0)
     nan = np.full((12, 2, 2, 3), np.nan, np.float32)
     with pytest.raises(UserError, match="layer 'blocks' hold NaN or infinite values"):
-        est.fit(_pool(), BrokenSegmenter(nan), grid=GRID, seed=0)
-    est.fit(_pool(), BlockMeanSegmenter(), grid=GRID, seed=0)
+        est.fit(_pool(), BrokenSegmenter(nan), seed=0)
+    est.fit(_pool(), BlockMeanSegmenter(), seed=0)
     with pytest.raises(UserError, match="2 images but 1 cells; expected one each"):
         est.score(_pool(n=2).images, [Cell(0, 0)])
     with pytest.raises(UserError, match=r"expected images of shape \(N, H, W, C\), got shape"):
@@ -315,40 +309,13 @@ def test_params_are_the_constructor_and_forbid_unknown_keys():
 # -- installed as a third-party distribution ---------------------------------------
 
 
-def _run(
-    args: list[str], env: dict[str, str], cwd: Path | None = None
-) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, *args], env=env, cwd=cwd, capture_output=True, text=True, timeout=300
-    )
+_run = run_python
 
 
 @pytest.fixture(scope="module")
 def plugin_env(tmp_path_factory) -> dict[str, str]:
     """Environment for subprocesses that see the example installed in a temporary folder."""
-    root = tmp_path_factory.mktemp("example_plugin")
-    # Build from a copy: an in-tree build would leave build/ and *.egg-info in the repository.
-    source = root / "source"
-    shutil.copytree(
-        EXAMPLE,
-        source,
-        ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__", ".ruff_cache"),
-    )
-    site = root / "site"
-    env = {
-        k: v
-        for k, v in os.environ.items()
-        if k not in ("PYTHONPATH", "NOVELMAP_DISABLE_PLUGIN_AUTOLOAD")
-    }
-    # No build isolation and no index: setuptools comes from this environment, nothing is fetched.
-    install = _run(
-        ["-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
-         "--no-cache-dir", "--disable-pip-version-check", "--quiet",
-         "--target", str(site), str(source)],
-        env,
-    )  # fmt: skip
-    assert install.returncode == 0, install.stdout + install.stderr
-    return {**env, "PYTHONPATH": str(site)}
+    return install_examples(tmp_path_factory.mktemp("example_plugin"), "novelmap-mahalanobis")
 
 
 def _plugin_blocks(listing: str) -> dict[str, list[str]]:

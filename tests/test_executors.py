@@ -16,12 +16,15 @@ from support_experiments import (
 )
 
 from novelmap.errors import UserError
+from novelmap.experiments import builtin_executors
 from novelmap.experiments.executors import (
     FAILED,
+    Executor,
     LocalExecutor,
     RayExecutor,
     RunTask,
     execute_run,
+    executor_specs,
     make_executor,
     record_failure,
     threads_per_run,
@@ -171,6 +174,25 @@ def test_executor_names_and_missing_ray(monkeypatch):
     with pytest.raises(UserError) as err:
         make_executor("ray")
     assert err.value.lines == ("the ray executor needs ray: pip install 'novelmap[ray]'",)
+
+
+def test_every_executor_checks_workers_and_runs_nothing_without_tasks():
+    class Refusing(Executor):
+        def execute(self, tasks, run_fn):
+            raise AssertionError("execute() is never called without tasks")
+
+    for cls in (LocalExecutor, RayExecutor, Refusing):
+        with pytest.raises(UserError, match="--workers: expected an integer >= 1, got 0"):
+            cls(0)
+        assert list(cls(2).run([], fake_run)) == []  # Ray is not even started
+
+
+def test_the_built_in_executors_are_registered_through_the_hook():
+    specs = executor_specs()
+    assert list(specs) == ["local", "ray"]
+    assert {s.plugin for s in specs.values()} == {builtin_executors.PLUGIN_NAME}
+    assert all(s.description for s in specs.values())
+    assert isinstance(specs["local"].build(workers=3), LocalExecutor)
 
 
 @pytest.mark.ray

@@ -1,9 +1,10 @@
 """``docs/plugins.md`` documents every hook, and its examples work.
 
-A hook added to ``novelmap.hookspecs`` without a docstring, without a heading
-in the hook reference, or without a working example fails here. The
-reference's examples are complete plugin modules: they are executed,
-registered with pluggy and run together as a small pipeline.
+A hook added to ``novelmap.hookspecs`` (or to the experiment application's
+``novelmap.experiments.hookspecs``) without a docstring, without a heading in
+the hook reference, or without a working example fails here. The reference's
+examples are complete plugin modules: they are executed, registered with
+pluggy and run together as a small pipeline (the executor example runs tasks).
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ import pluggy
 import pytest
 
 from novelmap import hookspecs
+from novelmap.experiments import hookspecs as experiment_hookspecs
 from novelmap.grid import Grid
 from novelmap.pipeline import run_pipeline
-from novelmap.registry import Registry
+from novelmap.registry import Registry, new_plugin_manager
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "plugins.md"
@@ -29,12 +31,17 @@ EXAMPLE = ROOT / "examples" / "novelmap-mahalanobis"
 REFERENCE = "Hook reference"
 
 
+#: The modules that declare novelmap's hooks: the kernel's and the experiment application's.
+HOOKSPEC_MODULES = (hookspecs, experiment_hookspecs)
+
+
 def _hookspec_functions() -> dict[str, types.FunctionType]:
-    """Functions of ``novelmap.hookspecs`` that carry pluggy's hookspec marker."""
+    """Functions of the hookspec modules that carry pluggy's hookspec marker."""
     marker = f"{hookspecs.PROJECT}_spec"
     return {
         name: obj
-        for name, obj in vars(hookspecs).items()
+        for module in HOOKSPEC_MODULES
+        for name, obj in vars(module).items()
         if name.startswith("novelmap_") and inspect.isfunction(obj) and hasattr(obj, marker)
     }
 
@@ -87,10 +94,11 @@ def _code_blocks(text: str, language: str = "python") -> list[tuple[int, str]]:
 
 def test_the_hookspec_discovery_finds_what_pluggy_finds():
     pm = pluggy.PluginManager(hookspecs.PROJECT)
-    pm.add_hookspecs(hookspecs)
+    for module in HOOKSPEC_MODULES:
+        pm.add_hookspecs(module)
     known = {name for name in vars(pm.hook) if name.startswith("novelmap_")}
     assert set(HOOKS) == known
-    assert len(HOOKS) >= 5
+    assert len(HOOKS) >= 13
 
 
 @pytest.mark.parametrize("name", sorted(HOOKS))
@@ -155,8 +163,8 @@ def test_walkthrough_blocks_marked_with_a_path_are_verbatim_from_the_example():
 @pytest.fixture
 def doc_registry(monkeypatch) -> Registry:
     """A registry holding only the plugin modules of the hook reference."""
-    pm = pluggy.PluginManager(hookspecs.PROJECT)
-    pm.add_hookspecs(hookspecs)
+    pm = new_plugin_manager()  # calls each example's novelmap_addhooks as it is registered
+    experiment_hookspecs.add_to(pm)
     for i, (_, code) in enumerate(_code_blocks(_section(_markdown(), REFERENCE))):
         module = types.ModuleType(f"docs_plugins_example_{i}")
         # pydantic resolves annotations through sys.modules[cls.__module__].
@@ -225,7 +233,10 @@ def test_the_reference_examples_run_a_pipeline_together(doc_registry, tmp_path, 
             "bootstrap_planner": "gradient_climber",
         },
     }
-    with caplog.at_level(logging.INFO, logger="novelmap_mission_log"):
+    with (
+        caplog.at_level(logging.INFO, logger="novelmap_mission_log"),
+        caplog.at_level(logging.INFO, logger="novelmap_run_log"),
+    ):
         result = run_pipeline(config, out=tmp_path / "run", registry=doc_registry)
     assert [r["mission"] for r in result.records] == [1, 2]
     # Cells of 32 px on squares of 32 px: each cell is one class, neighbours alternate,
@@ -233,3 +244,43 @@ def test_the_reference_examples_run_a_pipeline_together(doc_registry, tmp_path, 
     assert result.records[-1]["miou"] > 0.95
     logged = [r.getMessage() for r in caplog.records if r.name == "novelmap_mission_log"]
     assert len(logged) == 2 and logged[0].startswith("mission 1 (gradient_climber): ")
+    # The reporter examples, in the order the hooks are called.
+    run_log = [r.getMessage() for r in caplog.records if r.name == "novelmap_run_log"]
+    phases = ["training", "refitting novelty", "evaluating"]
+    assert run_log == [
+        f"run in {result.run_dir}: 2 of 2 missions to fly",
+        "mission 1: gradient_climber flies",
+        *(f"mission 1: {phase}" for phase in phases),
+        "mission 2: gradient_climber flies",
+        *(f"mission 2: {phase}" for phase in phases),
+        f"run in {result.run_dir}: complete",
+    ]
+    (steps,) = doc_registry.pm.hook.novelmap_flight_step.get_hookimpls()
+    assert set(steps.plugin.images_taken) == {1, 2}
+    assert all(n >= 1 for n in steps.plugin.images_taken.values())
+    (epochs,) = doc_registry.pm.hook.novelmap_training_epoch.get_hookimpls()
+    assert epochs.plugin.losses == {}  # mean_colour trains in closed form: no epochs
+
+
+def test_the_example_plugin_declares_its_own_hook(doc_registry):
+    hook = doc_registry.pm.hook.novelmap_dashboard_alerts
+    assert hook.has_spec() and hook.get_hookimpls() == []
+
+
+def test_the_example_executor_is_registered_and_runs_tasks(doc_registry, tmp_path):
+    from novelmap.experiments.executors import RunTask, executor_specs, make_executor
+    from novelmap.results import LOG
+
+    assert list(executor_specs(doc_registry.pm)) == ["local", "ray", "serial"]
+    executor = make_executor("serial", pm=doc_registry.pm)
+    seen = []
+
+    def run_fn(config, run_dir):
+        seen.append(Path(run_dir).name)
+        print("running", config["name"])
+
+    tasks = [RunTask(name, {"name": name}, str(tmp_path / name)) for name in ("a", "b")]
+    outcomes = list(executor.run(tasks, run_fn))
+    assert [(o.name, o.status) for o in outcomes] == [("a", "complete"), ("b", "complete")]
+    assert seen == ["a", "b"]
+    assert "running b" in (tmp_path / "b" / LOG).read_text()

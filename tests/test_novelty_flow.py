@@ -9,7 +9,7 @@ import zuko
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
-from support_novelty import IdentityEmbedder, grid_for, pool_of, unseen_class_case
+from support_novelty import IdentityEmbedder, pool_of, unseen_class_case
 
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell
@@ -228,7 +228,7 @@ def test_fit_is_deterministic_for_a_seed_and_leaves_global_torch_state_alone():
 
 def test_fit_on_a_pool_embeds_it_and_scores_heatmaps():
     segmenter, pool, query, _ = unseen_class_case(n_pool=4, n_query=2)
-    est = FlowNovelty(pca_dim=4, max_steps=10).fit(pool, segmenter, grid=grid_for(pool), seed=0)
+    est = FlowNovelty(pca_dim=4, max_steps=10).fit(pool, segmenter, seed=0)
     assert est.layer_ == "features" and est.whitener_.dim == 4 and est.pool_size_ == 4 * 64
     heat = est.score(query, [Cell(0, 0), Cell(0, 1)])
     assert heat.shape == (2, 8, 8) and heat.dtype == np.float32 and np.isfinite(heat).all()
@@ -237,9 +237,7 @@ def test_fit_on_a_pool_embeds_it_and_scores_heatmaps():
 def test_pool_cap_subsamples_before_the_split():
     x = np.random.default_rng(0).standard_normal((1, 10, 10, 3)).astype(np.float32)
     pool = pool_of(x, np.zeros((1, 10, 10), np.int64))
-    est = FlowNovelty(max_pool=40, max_steps=2).fit(
-        pool, IdentityEmbedder(), grid=grid_for(pool), seed=0
-    )
+    est = FlowNovelty(max_pool=40, max_steps=2).fit(pool, IdentityEmbedder(), seed=0)
     assert est.pool_size_ == 40
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from support_novelty import grid_for, pool_of
+from support_novelty import pool_of
 from support_segmenters import textured_cells
 
 from novelmap.errors import UserError
@@ -52,7 +52,7 @@ def cells(n: int) -> list[Cell]:
 
 def fitted_on(segmenter, seed: int = 0, **params) -> MCDropoutNovelty:
     empty = pool_of(np.zeros((0, 2, 2, 3), np.float32), np.zeros((0, 2, 2), np.int64))
-    return MCDropoutNovelty(**params).fit(empty, segmenter, grid=grid_for(1), seed=seed)
+    return MCDropoutNovelty(**params).fit(empty, segmenter, seed=seed)
 
 
 # -- the maths, worked by hand -----------------------------------------------------
@@ -108,7 +108,7 @@ def test_errors():
 
     empty = pool_of(np.zeros((0, 2, 2, 3), np.float32), np.zeros((0, 2, 2), np.int64))
     with pytest.raises(UserError) as info:
-        MCDropoutNovelty().fit(empty, Deterministic(2), grid=grid_for(1), seed=0)
+        MCDropoutNovelty().fit(empty, Deterministic(2), seed=0)
     assert len(info.value.lines) == 1
     assert "Deterministic has no stochastic forward passes" in str(info.value)
     est = fitted_on(FixedSamples(classes=2), samples=3)  # the fake returns 2 samples
@@ -163,7 +163,7 @@ def test_passes_are_deterministic_and_do_not_depend_on_batching(trained):
         )
     finally:
         seg.predict_batch_size = batch
-    est = MCDropoutNovelty(samples=4).fit(pool, seg, grid=grid_for(pool, 32), seed=1)
+    est = MCDropoutNovelty(samples=4).fit(pool, seg, seed=1)
     heat = est.score(images, cells(5))
     np.testing.assert_array_equal(heat, est.score(images, cells(5)))
     est.batch_size = 1
@@ -173,7 +173,7 @@ def test_passes_are_deterministic_and_do_not_depend_on_batching(trained):
 @pytest.mark.parametrize("measure", ["mutual_information", "entropy"])
 def test_estimator_output_on_the_fcn(trained, measure):
     seg, pool = trained
-    est = MCDropoutNovelty(samples=10, measure=measure).fit(pool, seg, grid=grid_for(pool), seed=0)
+    est = MCDropoutNovelty(samples=10, measure=measure).fit(pool, seg, seed=0)
     heat = est.score(pool.images[:3], cells(3))
     assert heat.shape == (3, 8, 8) and heat.dtype == np.float32
     assert np.isfinite(heat).all() and (heat >= 0).all() and (heat <= 1).all()
@@ -190,11 +190,9 @@ def test_mutual_information_is_zero_without_dropout():
     _, pred, expected = seg.predict_proba_moments(images, 5, seed=0)
     np.testing.assert_array_equal(pred, expected)
     pool = pool_of(images, labels)
-    est = MCDropoutNovelty(samples=5).fit(pool, seg, grid=grid_for(pool), seed=0)
+    est = MCDropoutNovelty(samples=5).fit(pool, seg, seed=0)
     np.testing.assert_array_equal(est.score(images, cells(4)), 0.0)
-    entropy = MCDropoutNovelty(samples=5, measure="entropy").fit(
-        pool, seg, grid=grid_for(pool), seed=0
-    )
+    entropy = MCDropoutNovelty(samples=5, measure="entropy").fit(pool, seg, seed=0)
     assert entropy.score(images, cells(4)).max() > 0  # the prediction's own doubt remains
 
 
@@ -202,9 +200,7 @@ def test_inputs_far_from_the_training_data_score_higher(trained):
     seg, pool = trained
     familiar, _ = textured_cells(4, 32, np.random.default_rng(10))
     noise = np.random.default_rng(11).random((4, 32, 32, 3)).astype(np.float32)
-    est = MCDropoutNovelty(samples=20, measure="entropy").fit(
-        pool, seg, grid=grid_for(pool), seed=0
-    )
+    est = MCDropoutNovelty(samples=20, measure="entropy").fit(pool, seg, seed=0)
     near = est.score(familiar, cells(4)).mean(axis=(1, 2))
     far = est.score(noise, cells(4)).mean(axis=(1, 2))
     assert far.min() > 1.5 * near.max()

@@ -17,9 +17,10 @@ EMPTY_POOL = pool_of(np.zeros((0, 8, 8, 3), np.float32), np.zeros((0, 8, 8), np.
 
 
 def fitted(grid: Grid, fit_seed: int = 0, **params) -> RandomNovelty:
-    return RandomNovelty(**params).fit(
-        EMPTY_POOL, PatchProjectionSegmenter(), grid=grid, seed=fit_seed
-    )
+    """Prepared with the grid's shape, then fitted, as the pipeline does it."""
+    est = RandomNovelty(**params)
+    est.prepare(grid.shape)
+    return est.fit(EMPTY_POOL, PatchProjectionSegmenter(), seed=fit_seed)
 
 
 def all_cells(grid: Grid) -> list[Cell]:
@@ -65,8 +66,16 @@ def test_refitting_for_the_next_mission_keeps_the_same_field():
     grid = Grid(3, 3)
     est = fitted(grid, fit_seed=1)
     field = est.field_
-    est.fit(EMPTY_POOL, PatchProjectionSegmenter(), grid=grid, seed=2)
+    est.fit(EMPTY_POOL, PatchProjectionSegmenter(), seed=2)
     assert est.field_ is field
+
+
+def test_the_field_is_drawn_for_the_shape_prepare_gives():
+    # Bit for bit the pure function of (seed, grid shape, patch_grid, length_scale).
+    est = fitted(Grid(3, 5), seed=4, length_scale=1.5, patch_grid=4)
+    np.testing.assert_array_equal(est.field_, random_field((3, 5), 4, 1.5, seed=4))
+    with pytest.raises(RuntimeError, match=r"fit called before prepare\(grid_shape\)"):
+        RandomNovelty().fit(EMPTY_POOL, PatchProjectionSegmenter(), seed=0)
 
 
 def test_scores_ignore_the_images():

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from support_novelty import FixedProbaSegmenter, grid_for, pool_of
+from support_novelty import FixedProbaSegmenter, pool_of
 
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell
@@ -32,7 +32,7 @@ ENTROPY = np.array(
 
 def fitted(**params) -> SoftmaxNovelty:
     empty = pool_of(np.zeros((0, 2, 2, 4)), np.zeros((0, 2, 2), np.int64))
-    return SoftmaxNovelty(**params).fit(empty, FixedProbaSegmenter(), grid=grid_for(1), seed=0)
+    return SoftmaxNovelty(**params).fit(empty, FixedProbaSegmenter(), seed=0)
 
 
 def test_pixel_novelty_worked_by_hand():
@@ -115,6 +115,6 @@ def test_bad_probability_shape_from_the_segmenter_is_reported():
             return np.zeros((len(images), 4))
 
     est = SoftmaxNovelty(patch_grid=None)
-    est.fit(pool_of(PROBA[:0], np.zeros((0, 2, 2))), Flat(), grid=grid_for(1), seed=0)
+    est.fit(pool_of(PROBA[:0], np.zeros((0, 2, 2))), Flat(), seed=0)
     with pytest.raises(UserError, match=r"predict_proba returned shape \(1, 4\)"):
         est.score(PROBA, [Cell(0, 0)])

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from support_novelty import grid_for, unseen_class_case
+from support_novelty import unseen_class_case
 
 from novelmap.interfaces import Cell
 from novelmap.metrics import auroc
@@ -40,7 +40,7 @@ def case():
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_unseen_class_patches_score_higher(case, name):
     segmenter, pool, query, is_novel = case
-    est = ESTIMATORS[name]().fit(pool, segmenter, grid=grid_for(pool), seed=0)
+    est = ESTIMATORS[name]().fit(pool, segmenter, seed=0)
     heat = est.score(query, [Cell(0, i) for i in range(len(query))])
     assert heat.shape == is_novel.shape
     assert auroc(heat, is_novel) > 0.95

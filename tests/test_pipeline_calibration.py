@@ -42,7 +42,9 @@ def test_a_differently_sized_calibration_map_sets_alpha_and_beta(tmp_path):
     record = run_pipeline(config, out=tmp_path / "run").records[0]
     assert record["calibration"] == "calibration map (320 x 128 px, 5 x 2 cells)"
     # The same field scored on the calibration map's own 2 x 5 grid gives the thresholds.
-    est = RandomNovelty(seed=3, length_scale=0.5).fit(None, None, grid=Grid(4, 4, 64), seed=0)
+    est = RandomNovelty(seed=3, length_scale=0.5)
+    est.prepare((4, 4))  # the survey grid's shape, as the pipeline prepares it
+    est.fit(None, None, seed=0)
     cells = list(Grid(2, 5, 64).cells())
     heat = est.score(np.zeros((len(cells), 64, 64, 3), np.float32), cells)
     expected = novelty_thresholds(heat.mean(axis=(1, 2)), (0.2, 0.9))
@@ -74,7 +76,9 @@ def test_rit18_flights_of_different_sizes_calibrate_on_their_own_grid(tmp_path):
     }
     record = run_pipeline(config, out=tmp_path / "run").records[0]
     assert record["calibration"] == "calibration map (128 x 256 px, 2 x 4 cells)"
-    est = RandomNovelty(length_scale=0.5).fit(None, None, grid=Grid(3, 4, 64), seed=0)
+    est = RandomNovelty(length_scale=0.5)
+    est.prepare((3, 4))
+    est.fit(None, None, seed=0)
     cells = list(Grid(4, 2, 64).cells())
     heat = est.score(np.zeros((len(cells), 64, 64, 3), np.float32), cells)
     assert (record["alpha"], record["beta"]) == novelty_thresholds(heat.mean(axis=(1, 2)))

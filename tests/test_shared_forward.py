@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from support_experiments import TINY_PIPELINE as TINY
 
 from novelmap.evaluation import evaluate_map
 from novelmap.grid import Grid
@@ -10,13 +11,6 @@ from novelmap.pipeline import run_pipeline
 from novelmap.registry import get_registry
 from novelmap.scoring import NoveltyField, score_map
 from novelmap.shared_forward import SharedForward
-
-TINY = {
-    "world": {"name": "synthetic", "params": {"height": 256, "width": 256, "seed": 1}},
-    "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
-    "missions": {"count": 2, "energy": 6, "cell_size": 64},
-    "threads": 1,
-}
 
 
 class CountingFCN:
@@ -56,11 +50,16 @@ def fitted():
     return seg, data, grid
 
 
-def test_outside_sharing_every_call_runs_its_own_pass(fitted):
+@pytest.fixture
+def counted(fitted):
+    """A ``SharedForward`` over the fitted fcn that counts its passes, and every cell's image."""
     seg, data, grid = fitted
     counting = CountingFCN(seg)
-    shared = SharedForward(counting)
-    images = grid.stack_images(data, list(grid.cells()))
+    return SharedForward(counting), counting, grid.stack_images(data, list(grid.cells()))
+
+
+def test_outside_sharing_every_call_runs_its_own_pass(counted):
+    shared, counting, images = counted
     shared.embed(images)
     shared.predict_proba(images)
     shared.predict_proba(images)
@@ -68,11 +67,9 @@ def test_outside_sharing_every_call_runs_its_own_pass(fitted):
     assert shared.shared_calls == 0
 
 
-def test_inside_sharing_a_batch_is_predicted_and_embedded_once(fitted):
-    seg, data, grid = fitted
-    counting = CountingFCN(seg)
-    shared = SharedForward(counting)
-    images = grid.stack_images(data, list(grid.cells()))
+def test_inside_sharing_a_batch_is_predicted_and_embedded_once(fitted, counted):
+    seg = fitted[0]
+    shared, counting, images = counted
     with shared.sharing():
         emb = shared.embed(images[0:12])  # a view of the same memory, as embed_patches cuts it
         proba = shared.predict_proba(images)
@@ -83,11 +80,8 @@ def test_inside_sharing_a_batch_is_predicted_and_embedded_once(fitted):
     np.testing.assert_array_equal(emb, seg.embed(images))
 
 
-def test_another_batch_or_a_copy_is_not_taken_from_the_cache(fitted):
-    seg, data, grid = fitted
-    counting = CountingFCN(seg)
-    shared = SharedForward(counting)
-    images = grid.stack_images(data, list(grid.cells()))
+def test_another_batch_or_a_copy_is_not_taken_from_the_cache(counted):
+    shared, counting, images = counted
     with shared.sharing():
         shared.embed(images)
         shared.predict_proba(images.copy())  # same values, other memory
@@ -110,7 +104,7 @@ def test_the_shared_pass_gives_the_separate_passes_results(fitted):
         grid.stack_images(data, cells[:5]),
         grid.stack_labels(data, cells[:5], 255),
     )
-    estimator.fit(pool, shared, grid=grid, seed=0)
+    estimator.fit(pool, shared, seed=0)
     field_alone, novelty_alone = score_map(estimator, grid, data)
     scores_alone, prediction_alone = evaluate_map(shared, data, grid, 2, 255)
     before = dict(counting.calls)

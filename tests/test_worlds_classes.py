@@ -76,3 +76,50 @@ def test_merge_sends_each_class_to_its_target(targets):
     for i, t in enumerate(targets):
         assert lut[i] == (IGNORE if t is None else names.index(t))
     assert sorted(names) == sorted({t for t in targets if t is not None})
+
+
+@pytest.mark.parametrize("n_classes, ok", [(254, True), (255, False)])
+def test_class_count_limit_of_the_uint8_predictions(tmp_path, n_classes, ok):
+    # Class ids are stored as uint8 (prediction.tif, maps.npz) with 255 for nodata,
+    # so 254 classes is the most a world may have; the file-based worlds say so
+    # from their metadata, before any pixel is read.
+    from support_worlds import ortho_world, ramp_image, write_png
+
+    write_png(tmp_path / "image.png", ramp_image((64, 64), 3))
+    write_png(tmp_path / "labels.png", (np.arange(64 * 64) % 3).reshape(64, 64).astype(np.uint8))
+    world = ortho_world(
+        image=str(tmp_path / "image.png"),
+        labels=str(tmp_path / "labels.png"),
+        class_names=[f"c{i}" for i in range(n_classes)],
+    )
+    if ok:
+        assert len(world.describe().class_names) == 254
+        return
+    with pytest.raises(UserError) as err:
+        world.describe()
+    assert str(err.value) == "orthomosaic: 255 classes; at most 254 fit in uint8 labels"
+
+
+def test_preflight_refuses_more_classes_than_uint8_predictions_hold(monkeypatch):
+    # Any world, not only the file-based ones: pre-flight reads the class names
+    # from describe() and refuses before anything is written.
+    import dataclasses
+
+    from novelmap.config import PipelineConfig
+    from novelmap.preflight import MAX_CLASSES, preflight
+    from novelmap.registry import get_registry
+    from novelmap_worlds.synthetic import SyntheticWorld
+
+    describe = SyntheticWorld.describe
+    names = tuple(f"c{i}" for i in range(MAX_CLASSES + 1))
+    monkeypatch.setattr(
+        SyntheticWorld,
+        "describe",
+        lambda self: dataclasses.replace(describe(self), class_names=names),
+    )
+    with pytest.raises(UserError) as err:
+        preflight(PipelineConfig.model_validate({}), get_registry())
+    assert str(err.value) == (
+        "world: 255 classes; at most 254 are supported "
+        "(predictions are stored as uint8 class ids, with 255 for nodata)"
+    )

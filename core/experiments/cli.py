@@ -95,6 +95,29 @@ def _miou(text: str) -> float:
     return value
 
 
+class _ListExecutors(argparse.Action):
+    """``--list-executors``: print every registered executor and exit, like ``--help``."""
+
+    def __init__(
+        self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None
+    ):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from novelmap.errors import UserError
+        from novelmap.experiments.executors import executor_specs
+
+        try:
+            specs = executor_specs()
+        except UserError as exc:  # a plugin that does not load: one line, as the CLI does
+            parser.exit(
+                UserError.exit_code, "".join(f"novelmap: error: {line}\n" for line in exc.lines)
+            )
+        for spec in specs.values():
+            print(f"{spec.name:<10} [{spec.distribution}]  {spec.description}")
+        parser.exit()
+
+
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     """Add ``matrix``, ``summarize`` and ``report`` to the ``novelmap`` command."""
     p = subparsers.add_parser(
@@ -104,11 +127,19 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         "Exit code 3 if any run failed (the others still ran).",
     )
     p.add_argument("config", help="matrix YAML")
+    # Any registered executor (novelmap_register_executors): checked when the matrix
+    # runs, so that building the parser never loads the plugins.
     p.add_argument(
         "--executor",
-        choices=["local", "ray"],
         default="local",
-        help="where runs execute (default: local)",
+        metavar="NAME",
+        help="where runs execute: a registered executor, built in: local, ray "
+        "(default: local; --list-executors lists them)",
+    )
+    p.add_argument(
+        "--list-executors",
+        action=_ListExecutors,
+        help="list the registered executors and exit",
     )
     p.add_argument(
         "--workers",

@@ -25,11 +25,18 @@ oversubscribe the cores; a config that sets ``threads`` keeps its own. Worker
 processes (pool and Ray) get ``OMP_WAIT_POLICY=PASSIVE`` unless the driver's
 environment sets it: OpenMP threads that spin while waiting starve each other
 on a busy machine.
+
+Executors are plugins: ``novelmap_register_executors``
+(``novelmap.experiments.hookspecs``) registers them by name, the built-in
+``local`` and ``ray`` through ``novelmap.experiments.builtin_executors`` like a
+third-party package's; :func:`executor_specs` lists them and
+:func:`make_executor` builds the one ``--executor`` names.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib.metadata
 import logging
 import multiprocessing
 import os
@@ -45,13 +52,16 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from datetime import datetime
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import novelmap
-from novelmap.errors import DamagedRunError, UserError
+from novelmap.errors import DamagedRunError, PluginError, UserError
+from novelmap.reporting import registered
 from novelmap.results import FAILED, RunStore, write_text
 
-EXECUTORS = ("local", "ray")
+if TYPE_CHECKING:
+    import pluggy
+
 #: Set in every worker process's environment unless the driver's sets it.
 WORKER_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
 
@@ -86,7 +96,9 @@ class RunOutcome:
 
 
 class _MissionLog:
-    """A hook implementation that prints one line per finished mission (into the run's log)."""
+    """A hook implementation that prints one line per finished mission (into the run's log).
+
+    :func:`pipeline_run` registers it on the plugin manager for the run it executes."""
 
     @novelmap.hookimpl
     def novelmap_mission_finished(self, record: dict) -> None:
@@ -108,12 +120,8 @@ def pipeline_run(config: dict[str, Any], run_dir: str) -> None:
     from novelmap.registry import get_registry
 
     registry = get_registry()
-    logger = _MissionLog()
-    registry.pm.register(logger)
-    try:
+    with registered(registry.pm, _MissionLog()):
         run_pipeline(config, out=run_dir, registry=registry)
-    finally:
-        registry.pm.unregister(logger)
 
 
 # -- in the worker -------------------------------------------------------------------------
@@ -320,15 +328,32 @@ def threads_per_run(cores: int, workers: int) -> int:
 
 
 class Executor(ABC):
-    """Runs tasks and yields each one's outcome as soon as it is known."""
+    """Runs tasks and yields each one's outcome as soon as it is known.
+
+    ``workers`` bounds the runs executing at once (``None``: the executor's
+    default, one per core); ``cores`` replaces the detected core count.
+    Subclasses implement :meth:`execute`.
+    """
 
     name: str = ""
 
-    @abstractmethod
+    def __init__(self, workers: int | None = None, cores: int | None = None) -> None:
+        if workers is not None and workers < 1:
+            raise UserError(f"--workers: expected an integer >= 1, got {workers}")
+        self.workers = workers
+        self.cores = cores
+
     def run(
         self, tasks: Sequence[RunTask], run_fn: RunFunction = pipeline_run
     ) -> Iterator[RunOutcome]:
-        """Yield one ``RunOutcome`` per task, in the order they finish."""
+        """Yield one ``RunOutcome`` per task, in the order they finish (none without tasks)."""
+        if tasks:
+            yield from self.execute(list(tasks), run_fn)
+
+    @abstractmethod
+    def execute(self, tasks: list[RunTask], run_fn: RunFunction) -> Iterator[RunOutcome]:
+        """Yield one ``RunOutcome`` per task of ``tasks`` (at least one), in the order
+        they finish; :func:`execute_run` is what a worker does with a task."""
 
 
 class LocalExecutor(Executor):
@@ -340,17 +365,7 @@ class LocalExecutor(Executor):
 
     name = "local"
 
-    def __init__(self, workers: int | None = None, cores: int | None = None) -> None:
-        if workers is not None and workers < 1:
-            raise UserError(f"--workers: expected an integer >= 1, got {workers}")
-        self.workers = workers
-        self.cores = cores
-
-    def run(
-        self, tasks: Sequence[RunTask], run_fn: RunFunction = pipeline_run
-    ) -> Iterator[RunOutcome]:
-        if not tasks:
-            return
+    def execute(self, tasks: list[RunTask], run_fn: RunFunction) -> Iterator[RunOutcome]:
         cores = self.cores or available_cores()
         workers = min(self.workers or cores, len(tasks))
         threads = threads_per_run(cores, workers)
@@ -435,17 +450,10 @@ class RayExecutor(Executor):
     def __init__(
         self, workers: int | None = None, address: str | None = None, cores: int | None = None
     ) -> None:
-        if workers is not None and workers < 1:
-            raise UserError(f"--workers: expected an integer >= 1, got {workers}")
-        self.workers = workers
+        super().__init__(workers, cores)
         self.address = address
-        self.cores = cores
 
-    def run(
-        self, tasks: Sequence[RunTask], run_fn: RunFunction = pipeline_run
-    ) -> Iterator[RunOutcome]:
-        if not tasks:
-            return
+    def execute(self, tasks: list[RunTask], run_fn: RunFunction) -> Iterator[RunOutcome]:
         ray = import_ray()
         started = False
         if not ray.is_initialized():
@@ -512,15 +520,85 @@ def import_ray():
     return ray
 
 
+# -- the registered executors ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ExecutorSpec:
+    """One registered executor: its ``--executor`` name, factory and description, the
+    plugin that registered it (its name in the plugin manager) and the distribution
+    that provided that plugin (the plugin's name where it came from no entry point)."""
+
+    name: str
+    factory: Callable[..., Executor]
+    description: str
+    plugin: str
+    distribution: str
+
+    def build(self, workers: int | None = None, address: str | None = None) -> Executor:
+        """``factory(workers=workers, address=address)``, checked to be an ``Executor``."""
+        executor = self.factory(workers=workers, address=address)
+        if not isinstance(executor, Executor):
+            raise PluginError(
+                f"its factory returned {type(executor).__name__}, "
+                "not a novelmap.experiments.executors.Executor",
+                plugin=f"executor {self.name!r} (plugin {self.plugin!r})",
+            )
+        return executor
+
+
+def executor_specs(pm: pluggy.PluginManager | None = None) -> dict[str, ExecutorSpec]:
+    """Every executor registered through ``novelmap_register_executors``, by name (sorted).
+
+    ``pm`` defaults to the process-wide registry's plugin manager, where the
+    built-in executors come in through their entry point; a plugin manager
+    without them (one built by hand) gets the hooks and the built-in plugin now.
+    """
+    from novelmap.experiments import builtin_executors, hookspecs
+    from novelmap.registry import ENTRY_POINT_GROUP, get_registry
+
+    if pm is None:
+        pm = get_registry().pm
+    hookspecs.add_to(pm)
+    if not pm.is_registered(builtin_executors):
+        free = pm.get_plugin(builtin_executors.PLUGIN_NAME) is None
+        pm.register(builtin_executors, name=builtin_executors.PLUGIN_NAME if free else None)
+    provided_by = {
+        ep.name: ep.dist.name if ep.dist is not None else "?"
+        for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+    }
+    specs: dict[str, ExecutorSpec] = {}
+    for plugin in pm.get_plugins():
+        # Called for this one plugin, so that each spec knows the plugin that made it.
+        name = pm.get_name(plugin) or "?"
+        others = [p for p in pm.get_plugins() if p is not plugin]
+        caller = pm.subset_hook_caller("novelmap_register_executors", remove_plugins=others)
+        caller(register=_registrar(specs, name, provided_by.get(name, name)))
+    return dict(sorted(specs.items()))
+
+
+def _registrar(
+    specs: dict[str, ExecutorSpec], plugin: str, distribution: str
+) -> Callable[..., None]:
+    def register(name: str, factory: Callable[..., Executor], description: str = "") -> None:
+        if name in specs:
+            prev = specs[name].plugin
+            raise RuntimeError(
+                f"executor {name!r} registered twice (plugins {prev!r} and {plugin!r})"
+            )
+        specs[name] = ExecutorSpec(name, factory, description, plugin, distribution)
+
+    return register
+
+
 def make_executor(
-    name: str, workers: int | None = None, ray_address: str | None = None
+    name: str,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    pm: pluggy.PluginManager | None = None,
 ) -> Executor:
-    """An executor by its command-line name."""
-    if name == "local":
-        if ray_address:
-            raise UserError("--ray-address: only used with --executor ray")
-        return LocalExecutor(workers)
-    if name == "ray":
-        import_ray()
-        return RayExecutor(workers, ray_address)
-    raise UserError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {name!r}")
+    """The registered executor ``name`` (``--executor``) with ``--workers`` and ``--ray-address``."""
+    specs = executor_specs(pm)
+    if name not in specs:
+        raise UserError(f"--executor: expected one of {', '.join(specs)}, got {name!r}")
+    return specs[name].build(workers, ray_address)

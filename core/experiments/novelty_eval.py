@@ -164,7 +164,8 @@ def evaluate_novelty(
         plugin, params = parse_estimator(name, registry, config, seed_param)
         estimator = plugin.build(params)
         t0 = time.perf_counter()
-        estimator.fit(pool, segmenter, grid=grid, seed=derive_seed(config.seed, 0, "novelty"))
+        estimator.prepare(grid.shape)  # as the pipeline does, once before the first fit
+        estimator.fit(pool, segmenter, seed=derive_seed(config.seed, 0, "novelty"))
         fit_s = time.perf_counter() - t0
         _, cell_novelty = score_map(estimator, grid, world.survey, config.evaluation.batch_size)
         scores = np.r_[cell_novelty[novel], cell_novelty[seen]]

@@ -1,10 +1,11 @@
 """Conformance checks of novelty estimators, on toy mosaics with the kit's ``ToySegmenter``.
 
-The pool shows two colours (classes 0 and 1); the novel image a third. The
-checks hold an estimator to the interface: ``fit`` returns self, ``score``
-gives ``(N, h, w)`` float heatmaps under the host's rules
-(``plugin_checks.check_heatmaps``), higher on the novel image, the same for
-the same seed and whatever the batching, and an error before ``fit``.
+The pool shows two colours (classes 0 and 1); the novel image a third. Every
+estimator is prepared with the toy grid's shape and then fitted, as the
+pipeline does it. The checks hold an estimator to the interface: ``fit``
+returns self, ``score`` gives ``(N, h, w)`` float heatmaps under the host's
+rules (``plugin_checks.check_heatmaps``), higher on the novel image, the same
+for the same seed and whatever the batching, and an error before ``fit``.
 """
 
 from __future__ import annotations
@@ -21,9 +22,11 @@ SEED = 3
 
 
 def _fitted(plugin: PluginUnderTest, seed: int = SEED) -> NoveltyEstimator:
+    """A fresh estimator, prepared and fitted as the pipeline does it."""
     estimator = plugin.build()
     data = toys.pool()
-    out = estimator.fit(data, toys.fitted_toy_segmenter(data), grid=toys.GRID, seed=seed)
+    estimator.prepare(toys.GRID.shape)  # once, before the first fit
+    out = estimator.fit(data, toys.fitted_toy_segmenter(data), seed=seed)
     assert out is estimator, f"fit() returned {type(out).__name__}; expected the estimator (self)"
     return estimator
 
@@ -34,7 +37,8 @@ def _score(estimator: NoveltyEstimator, images: np.ndarray, offset: int = 0) -> 
 
 
 def check_fit_returns_self(plugin: PluginUnderTest) -> None:
-    """``fit(pool, segmenter, grid=..., seed=...)`` returns the estimator itself."""
+    """``prepare(grid_shape)``, then ``fit(pool, segmenter, seed=...)`` returns the
+    estimator itself."""
     _fitted(plugin)
 
 

@@ -21,7 +21,7 @@ NOVEL_CLASS = 2
 IGNORE_INDEX = 255
 #: Cell side in px, and the side of one mosaic square.
 SIZE, BLOCK = 32, 8
-#: The grid the toy cells lie on.
+#: The grid the toy cells lie on; the novelty checks ``prepare`` estimators with its shape.
 GRID = Grid(rows=4, cols=4, cell_size=SIZE)
 
 

@@ -27,18 +27,13 @@ planner gain applied to the raw heatmap gradient does not.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from novelmap.embedding import check_images, embed_patches
-from novelmap.errors import UserError
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
-from novelmap.params import Configurable
+from novelmap.api import Configurable, PatchEmbeddingEstimator, PooledEmbeddingParams, UserError
 from novelmap_novelty_flow.frozen import FrozenMAF
 from novelmap_novelty_flow.training import FlowConfig, train_flow
 from novelmap_novelty_flow.whitening import PCAWhitener
@@ -47,20 +42,9 @@ from novelmap_novelty_flow.whitening import PCAWhitener
 MIN_POOL_VECTORS = 8
 
 
-class FlowParams(BaseModel):
+class FlowParams(PooledEmbeddingParams):
     """Parameters of the normalizing-flow novelty estimator."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    layer: str | None = Field(
-        None, description="segmenter layer to embed; null = the segmenter's default_layer"
-    )
-    patch_grid: int | None = Field(
-        8,
-        ge=1,
-        description="embeddings average-pooled to patch_grid x patch_grid patches per cell; "
-        "null = the layer's own resolution",
-    )
     pca_dim: int | None = Field(
         32, ge=2, description="PCA-whitened dimension the flow models; null = full embedding"
     )
@@ -79,28 +63,19 @@ class FlowParams(BaseModel):
     max_pool: int | None = Field(
         None, ge=MIN_POOL_VECTORS, description="cap on pool vectors, seeded subsample; null = all"
     )
-    embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
 
 
-class FlowNovelty(Configurable, NoveltyEstimator):
-    """Negative log-density of a MAF on PCA-whitened embeddings (see module docstring)."""
+class FlowNovelty(Configurable, PatchEmbeddingEstimator):
+    """Negative log-density of a MAF on PCA-whitened embeddings (see module docstring).
+
+    ``fit`` and ``score`` are ``PatchEmbeddingEstimator``'s: they embed the
+    pool or the images and call :meth:`fit_vectors` or :meth:`novelty`.
+    """
 
     Params = FlowParams
+    who = "flow novelty"
 
     # -- fitting -------------------------------------------------------------
-    def fit(
-        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
-    ) -> FlowNovelty:
-        images = check_images(pool.images, None, "flow novelty fit (labelled pool)")
-        layer = self.layer if self.layer is not None else segmenter.default_layer
-        emb = embed_patches(
-            segmenter, images, layer, self.embed_batch_size, "flow novelty", self.patch_grid
-        )
-        self.fit_vectors(emb.reshape(-1, emb.shape[-1]), seed=seed)
-        self.segmenter_ = segmenter
-        self.layer_ = layer
-        return self
-
     def fit_vectors(self, vectors: np.ndarray, *, seed: int) -> FlowNovelty:
         """Fit whitening and flow on raw embedding vectors ``(n, D)`` (no segmenter needed)."""
         x = np.asarray(vectors, dtype=np.float32)
@@ -135,21 +110,6 @@ class FlowNovelty(Configurable, NoveltyEstimator):
         return self
 
     # -- scoring -------------------------------------------------------------
-    def score(self, images: np.ndarray, cells: Sequence[Cell]) -> np.ndarray:
-        if not hasattr(self, "segmenter_"):
-            raise RuntimeError("FlowNovelty.score called before fit")
-        images = check_images(images, cells, "flow novelty score")
-        emb = embed_patches(
-            self.segmenter_,
-            images,
-            self.layer_,
-            self.embed_batch_size,
-            "flow novelty",
-            self.patch_grid,
-        )
-        n, h, w, d = emb.shape
-        return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)
-
     def novelty(self, vectors: np.ndarray) -> np.ndarray:
         """``-log p_Z(z)`` of raw embedding vectors ``(n, D)``, float32 ``(n,)``."""
         if not hasattr(self, "flow_"):

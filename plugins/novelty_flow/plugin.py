@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from novelmap import hookimpl
+from novelmap.api import hookimpl
 from novelmap_novelty_flow.estimator import FlowNovelty
 
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 
 #: Eigenvalues below this fraction of the largest are floored to it, so that a
 #: direction without variance (a dead feature) is not blown up to infinity.

@@ -3,7 +3,7 @@
 Every labelled cell is embedded with the segmenter (layer ``layer``, by
 default the segmenter's ``default_layer``, ``conv1_2`` for the FCN) and the
 layer's map average-pooled to a ``patch_grid x patch_grid`` patch grid (8 x 8:
-16 px patches of a 128 px cell; see ``novelmap.embedding.pool_patch_grid``);
+16 px patches of a 128 px cell; see ``novelmap.api.pool_patch_grid``);
 each patch gives one vector, all of them L2-normalised form the pool. A new patch's novelty is
 
     novelty = 1 - (1/k) * sum_{j=1..k} cos(e, e_j)
@@ -27,16 +27,12 @@ are deterministic for a given pool, seed and faiss thread count.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from novelmap.embedding import check_images, embed_patches
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
-from novelmap.params import Configurable
+from novelmap.api import Configurable, PatchEmbeddingEstimator, PooledEmbeddingParams
 from novelmap_novelty_knn.search import (
     AUTO_MIN_POOL,
     AUTO_PQ_MIN_DIM,
@@ -48,21 +44,10 @@ from novelmap_novelty_knn.search import (
 )
 
 
-class KNNParams(BaseModel):
+class KNNParams(PooledEmbeddingParams):
     """Parameters of the kNN novelty estimator."""
 
-    model_config = ConfigDict(extra="forbid")
-
     k: int = Field(20, ge=1, description="number of nearest labelled patches averaged per patch")
-    layer: str | None = Field(
-        None, description="segmenter layer to embed; null = the segmenter's default_layer"
-    )
-    patch_grid: int | None = Field(
-        8,
-        ge=1,
-        description="embeddings average-pooled to patch_grid x patch_grid patches per cell; "
-        "null = the layer's own resolution",
-    )
     backend: Literal["auto", "torch", "faiss_flat", "faiss_ivf", "faiss_ivfpq", "faiss_hnsw"] = (
         Field(
             "auto",
@@ -73,7 +58,6 @@ class KNNParams(BaseModel):
     max_pool: int | None = Field(
         None, ge=1, description="cap on pool vectors, by seeded uniform subsampling; null = all"
     )
-    embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
     pool_chunk: int = Field(
         8192, ge=1, description="torch backend: pool vectors per similarity-matrix chunk"
     )
@@ -108,18 +92,18 @@ class KNNParams(BaseModel):
     ef_search: int = Field(128, ge=1, description="faiss_hnsw: beam width while searching")
 
 
-class KNNNovelty(Configurable, NoveltyEstimator):
-    """Mean cosine distance to the ``k`` nearest labelled patches (see module docstring)."""
+class KNNNovelty(Configurable, PatchEmbeddingEstimator):
+    """Mean cosine distance to the ``k`` nearest labelled patches (see module docstring).
+
+    ``fit`` and ``score`` are ``PatchEmbeddingEstimator``'s: they embed the
+    pool or the images and call :meth:`fit_vectors` or :meth:`novelty`.
+    """
 
     Params = KNNParams
+    who = "knn novelty"
 
-    def fit(self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int) -> KNNNovelty:
-        images = check_images(pool.images, None, "knn novelty fit (labelled pool)")
-        layer = self.layer if self.layer is not None else segmenter.default_layer
-        emb = embed_patches(
-            segmenter, images, layer, self.embed_batch_size, "knn novelty", self.patch_grid
-        )
-        vectors = emb.reshape(-1, emb.shape[-1])
+    def fit_vectors(self, vectors: np.ndarray, *, seed: int) -> KNNNovelty:
+        """Index raw embedding vectors ``(n, D)`` as the pool (no segmenter needed)."""
         self.pool_indices_ = self._subsample(len(vectors), seed)
         if self.pool_indices_ is not None:
             vectors = vectors[self.pool_indices_]
@@ -142,8 +126,6 @@ class KNNNovelty(Configurable, NoveltyEstimator):
         self.backend_ = resolve_backend(
             self.backend, len(vectors), vectors.shape[1], self.auto_min_pool, self.auto_pq_min_dim
         )
-        self.segmenter_ = segmenter
-        self.layer_ = layer
         self.pool_size_ = len(vectors)
         return self
 
@@ -153,21 +135,6 @@ class KNNNovelty(Configurable, NoveltyEstimator):
             return None
         rng = np.random.default_rng(seed)
         return np.sort(rng.choice(n, size=self.max_pool, replace=False))
-
-    def score(self, images: np.ndarray, cells: Sequence[Cell]) -> np.ndarray:
-        if not hasattr(self, "index_"):
-            raise RuntimeError("KNNNovelty.score called before fit")
-        images = check_images(images, cells, "knn novelty score")
-        emb = embed_patches(
-            self.segmenter_,
-            images,
-            self.layer_,
-            self.embed_batch_size,
-            "knn novelty",
-            self.patch_grid,
-        )
-        n, h, w, d = emb.shape
-        return self.novelty(emb.reshape(-1, d)).reshape(n, h, w)
 
     def novelty(self, vectors: np.ndarray) -> np.ndarray:
         """Novelty of raw embedding vectors ``(n, D)`` against the fitted pool, ``(n,)``."""

@@ -53,7 +53,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 
 Backend = Literal["auto", "torch", "faiss_flat", "faiss_ivf", "faiss_ivfpq", "faiss_hnsw"]
 #: The concrete backends; ``auto`` picks one of them by pool size and dimension.

@@ -16,7 +16,7 @@ and fc7) and everything else in eval mode. With ``p_s`` the softmax of pass
 
 Both are divided by ``log K``, so that they lie in ``[0, 1]`` (0 for
 ``K == 1``). The pixel map is average-pooled to ``patch_grid x patch_grid``
-patches with ``novelmap.embedding.pool_patch_grid``, like the other
+patches with ``novelmap.api.pool_patch_grid``, like the other
 estimators' heatmaps, or kept per pixel with ``patch_grid: null``.
 
 The segmenter must offer stochastic passes: ``predict_proba_moments(images,
@@ -37,11 +37,16 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.embedding import check_images, pool_patch_grid
-from novelmap.errors import UserError
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
-from novelmap.params import Configurable
+from novelmap.api import (
+    Cell,
+    Configurable,
+    LabelledPool,
+    NoveltyEstimator,
+    Segmenter,
+    UserError,
+    check_images,
+    pool_patch_grid,
+)
 
 Measure = Literal["entropy", "mutual_information"]
 #: Seeds handed to the segmenter are reduced to this range (torch's generator seeds).
@@ -102,9 +107,7 @@ class MCDropoutNovelty(Configurable, NoveltyEstimator):
 
     Params = MCDropoutParams
 
-    def fit(
-        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
-    ) -> MCDropoutNovelty:
+    def fit(self, pool: LabelledPool, segmenter: Segmenter, *, seed: int) -> MCDropoutNovelty:
         if not (
             callable(getattr(segmenter, "predict_proba_moments", None))
             or callable(getattr(segmenter, "predict_proba_samples", None))

@@ -7,11 +7,12 @@ and planner as the real estimators, so any gain over it is the value of the
 novelty signal rather than of the planner's exploration.
 
 Which field: the field is a pure function of (``seed`` param, grid shape,
-``patch_grid``, ``length_scale``). The seed that ``fit`` receives changes
-every mission and is ignored on purpose: the control must show the *same*
-map to every mission of a run, as a real model of a fixed site would. The
-``seed`` param defaults to 0; experiment matrices vary it through
-``novelty.params.seed`` to average over fields.
+``patch_grid``, ``length_scale``). The grid shape is the survey grid's, which
+the host hands to ``prepare`` once before the first ``fit``. The seed that
+``fit`` receives changes every mission and is ignored on purpose: the control
+must show the *same* map to every mission of a run, as a real model of a
+fixed site would. The ``seed`` param defaults to 0; experiment matrices vary
+it through ``novelty.params.seed`` to average over fields.
 """
 
 from __future__ import annotations
@@ -21,10 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.errors import UserError
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
-from novelmap.params import Configurable
+from novelmap.api import Cell, Configurable, LabelledPool, NoveltyEstimator, Segmenter, UserError
 from novelmap_novelty_random.field import random_field
 
 
@@ -47,16 +45,25 @@ class RandomNovelty(Configurable, NoveltyEstimator):
 
     Params = RandomParams
 
-    def fit(
-        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
-    ) -> RandomNovelty:
+    def prepare(self, grid_shape: tuple[int, int]) -> None:
+        """Keep the survey grid's shape ``(rows, cols)``: the field covers that grid."""
+        rows, cols = grid_shape
+        self.survey_shape_ = (int(rows), int(cols))
+
+    def fit(self, pool: LabelledPool, segmenter: Segmenter, *, seed: int) -> RandomNovelty:
         # The fit seed is ignored: see the module docstring. The field is drawn
         # once per grid and kept, since every mission of a run sees the same one.
-        key = (grid.shape, self.patch_grid, self.length_scale, self.seed)
+        if not hasattr(self, "survey_shape_"):
+            raise RuntimeError(
+                "RandomNovelty.fit called before prepare(grid_shape): the field covers the "
+                "survey grid, whose shape prepare gives"
+            )
+        shape = self.survey_shape_
+        key = (shape, self.patch_grid, self.length_scale, self.seed)
         if getattr(self, "field_key_", None) != key:
-            self.field_ = random_field(grid.shape, self.patch_grid, self.length_scale, self.seed)
+            self.field_ = random_field(shape, self.patch_grid, self.length_scale, self.seed)
             self.field_key_ = key
-            self.grid_shape_ = grid.shape
+            self.grid_shape_ = shape
         return self
 
     def score(self, images: np.ndarray, cells: Sequence[Cell]) -> np.ndarray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 
 
 def random_field(

@@ -24,11 +24,16 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.embedding import check_images, pool_patch_grid
-from novelmap.errors import UserError
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
-from novelmap.params import Configurable
+from novelmap.api import (
+    Cell,
+    Configurable,
+    LabelledPool,
+    NoveltyEstimator,
+    Segmenter,
+    UserError,
+    check_images,
+    pool_patch_grid,
+)
 
 Measure = Literal["max_softmax", "entropy"]
 
@@ -74,9 +79,7 @@ class SoftmaxNovelty(Configurable, NoveltyEstimator):
 
     Params = SoftmaxParams
 
-    def fit(
-        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
-    ) -> SoftmaxNovelty:
+    def fit(self, pool: LabelledPool, segmenter: Segmenter, *, seed: int) -> SoftmaxNovelty:
         self.segmenter_ = segmenter
         return self
 

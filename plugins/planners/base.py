@@ -15,9 +15,7 @@ from abc import abstractmethod
 
 import numpy as np
 
-from novelmap.errors import UserError
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
+from novelmap.api import Cell, Grid, MissionSpec, Observation, Planner, UserError
 from novelmap_planners.energy import step_home
 
 

@@ -19,10 +19,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.errors import UserError
-from novelmap.grid import manhattan
-from novelmap.interfaces import Cell, MissionSpec, Observation
-from novelmap.params import Configurable
+from novelmap.api import Cell, Configurable, MissionSpec, Observation, UserError, manhattan
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import can_afford, step_towards
 from novelmap_planners.sweeps import CORNERS, Rectangle, boustrophedon

@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from novelmap.grid import Grid, manhattan, nearest_unvisited
-from novelmap.interfaces import Cell
+from novelmap.api import Cell, Grid, manhattan, nearest_unvisited
 
 
 def can_afford(target: tuple[int, int], home: tuple[int, int], energy_left: int) -> bool:

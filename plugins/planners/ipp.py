@@ -104,10 +104,16 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.errors import UserError
-from novelmap.grid import manhattan
-from novelmap.interfaces import DIRECTIONS, Cell, MissionMemory, MissionSpec, Observation
-from novelmap.params import Configurable
+from novelmap.api import (
+    DIRECTIONS,
+    Cell,
+    Configurable,
+    MissionMemory,
+    MissionSpec,
+    Observation,
+    UserError,
+    manhattan,
+)
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import (
     affordable_neighbours,

@@ -25,9 +25,7 @@ from collections import deque
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from novelmap.errors import UserError
-from novelmap.interfaces import Cell, MissionSpec, Observation
-from novelmap.params import Configurable
+from novelmap.api import Cell, Configurable, MissionSpec, Observation, UserError
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import reachable_mask
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from novelmap import hookimpl
+from novelmap.api import hookimpl
 from novelmap_planners.big_lawnmower import BigLawnmowerPlanner
 from novelmap_planners.ipp import IPPPlanner
 from novelmap_planners.oracle import OraclePlanner

@@ -13,8 +13,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict
 
-from novelmap.interfaces import Cell, MissionSpec, Observation
-from novelmap.params import Configurable
+from novelmap.api import Cell, Configurable, MissionSpec, Observation
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import affordable_neighbours, route_to_nearest_unvisited
 

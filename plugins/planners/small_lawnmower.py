@@ -35,9 +35,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.grid import straight_path
-from novelmap.interfaces import Cell, MissionSpec, Observation
-from novelmap.params import Configurable
+from novelmap.api import Cell, Configurable, MissionSpec, Observation, straight_path
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.sweeps import CORNERS, Axis, Rectangle, boustrophedon, sweep_ends
 

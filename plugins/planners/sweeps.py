@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from novelmap.interfaces import Cell
+from novelmap.api import Cell
 
 Axis = Literal["rows", "cols"]
 #: Corners as (vertical side, horizontal side); this order is the tie-break order.

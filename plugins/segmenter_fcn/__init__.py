@@ -1,6 +1,6 @@
 """novelmap built-in plugin ``fcn``: an FCN-8s segmenter with a VGG-16-style encoder.
 
-``FCNSegmenter`` implements ``novelmap.interfaces.Segmenter``; ``FCN8s`` is the
+``FCNSegmenter`` implements ``novelmap.api.Segmenter``; ``FCN8s`` is the
 plain torch network; ``FCNParams`` the plugin's parameters.
 """
 

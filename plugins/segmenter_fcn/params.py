@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from novelmap.device import DEVICE_NAMES
+from novelmap.api import DEVICE_NAMES
 from novelmap_segmenter_fcn.network import LAYER_NAMES, freeze_boundary
 
 LayerName = Literal[LAYER_NAMES]  # type: ignore[valid-type]

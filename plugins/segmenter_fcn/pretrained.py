@@ -50,7 +50,7 @@ import zipfile
 
 import torch
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 from novelmap_segmenter_fcn.network import CONV_NAMES, FCN8s
 
 #: ``features`` index of each convolution in torchvision's ``vgg16``.

@@ -47,7 +47,7 @@ and reused across epochs and retrains, up to ``feature_cache_mb``
 (``novelmap_segmenter_fcn.frozen``); results are bit for bit the same with
 and without the cache.
 
-Device (``device``): ``novelmap.device.resolve_device`` picks it (``auto``:
+Device (``device``): ``novelmap.api.resolve_device`` picks it (``auto``:
 cuda, else mps, else cpu). Random draws stay on the CPU generator, so masks
 and shuffles are the same on every device; kernels may still round
 differently there. Everything returned is numpy on the CPU.
@@ -72,10 +72,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import ValidationError
 
-from novelmap.device import resolve_device
-from novelmap.errors import UserError
-from novelmap.interfaces import EpochCallback, Segmenter
-from novelmap.params import Configurable
+from novelmap.api import Configurable, EpochCallback, Segmenter, UserError, resolve_device
 from novelmap_segmenter_fcn.frozen import FrozenFeatures, input_key, weights_fingerprint
 from novelmap_segmenter_fcn.network import (
     LAYER_NAMES,

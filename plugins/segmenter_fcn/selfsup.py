@@ -41,7 +41,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 from novelmap_segmenter_fcn.network import LAYER_STRIDES, FCN8s
 from novelmap_segmenter_fcn.training import apply_symmetry, draw_symmetries, to_device
 

@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 import torch.utils.deterministic
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 
 #: A band whose standard deviation is below this is treated as constant
 #: (divided by 1) instead of being blown up by a near-zero denominator.

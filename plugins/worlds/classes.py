@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 
 IGNORE = 255
 WILDCARD = "*"

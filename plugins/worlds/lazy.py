@@ -3,7 +3,7 @@
 An image is read lazily when GDAL reads it (a TIFF or one of
 ``raster.GDAL_SUFFIXES``, not PNG or JPEG, which stay with OpenCV), rasterio
 sees it as ``read_raster`` does (same size, bands and dtype), and its float32
-size after band choice is at least ``novelmap.windowed.windowed_min_bytes()``
+size after band choice is at least ``novelmap.api.windowed_min_bytes()``
 (1 GiB unless ``NOVELMAP_WINDOWED_BYTES`` says otherwise). Its labels are read
 lazily too when GDAL reads them the same way; PNG or JPEG labels are decoded
 whole as before.
@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from novelmap.windowed import RasterSource, Validity, Window, windowed_min_bytes
-from novelmap.windowed import sample_shape as windowed_sample_shape
+from novelmap.api import RasterSource, Validity, Window, windowed_min_bytes
+from novelmap.api import sample_shape as windowed_sample_shape
 from novelmap_worlds.raster import GeoInfo, RasterHeader, Scaling
 
 #: Pixels of the decimated sample whole-raster checks and fits look at; the

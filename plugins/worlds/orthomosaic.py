@@ -30,10 +30,20 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.errors import UserError
-from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
-from novelmap.params import Configurable
-from novelmap.windowed import RasterSource, Validity, Window, WindowedRaster, any_labelled
+from novelmap.api import (
+    Configurable,
+    MapData,
+    MapInfo,
+    RasterSource,
+    UserError,
+    Validity,
+    Window,
+    WindowedRaster,
+    World,
+    WorldInfo,
+    WorldSource,
+    any_labelled,
+)
 from novelmap_worlds.classes import IGNORE, check_label_values, merge_lookup
 from novelmap_worlds.lazy import (
     ImageDecoder,

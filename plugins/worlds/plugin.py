@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from novelmap import hookimpl
+from novelmap.api import hookimpl
 from novelmap_worlds.orthomosaic import OrthomosaicWorld
 from novelmap_worlds.rit18 import Rit18World
 from novelmap_worlds.synthetic import SyntheticWorld

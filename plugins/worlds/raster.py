@@ -45,7 +45,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from novelmap.errors import UserError
+from novelmap.api import UserError
 
 Normalise = Literal["dtype", "percentile", "fixed"]
 

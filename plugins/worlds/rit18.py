@@ -30,9 +30,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from novelmap.errors import UserError
-from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
-from novelmap.params import Configurable
+from novelmap.api import Configurable, MapData, MapInfo, UserError, World, WorldInfo, WorldSource
 from novelmap_worlds.classes import IGNORE, check_label_values, merge_lookup
 from novelmap_worlds.raster import (
     Normalise,

@@ -17,8 +17,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.interfaces import MapData, MapInfo, World, WorldInfo, WorldSource
-from novelmap.params import Configurable
+from novelmap.api import Configurable, MapData, MapInfo, World, WorldInfo, WorldSource
 from novelmap_worlds.appearance import AUTUMN, SURVEY, blend
 from novelmap_worlds.render import SCENE_PLANES, Painter, make_textures, paint
 from novelmap_worlds.scene import CLASS_NAMES, Scene

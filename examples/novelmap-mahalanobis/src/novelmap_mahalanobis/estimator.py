@@ -7,17 +7,16 @@ the classes, is fitted to all of them (see :mod:`novelmap_mahalanobis.gaussian`)
 and a patch's novelty is the Mahalanobis distance of its embedding from that
 Gaussian: 0 at the mean, growing as the patch looks less like anything
 labelled so far. Higher is more novel, as ``NoveltyEstimator`` requires.
+
+The novelmap glue (checking and embedding the images, batch by batch, and
+turning per-vector distances into ``(N, h, w)`` heatmaps) is novelmap's
+``PatchEmbeddingEstimator``: this class only says what to do with the vectors.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
-from novelmap.errors import UserError
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, LabelledPool, NoveltyEstimator, Segmenter
-from novelmap.params import Configurable
+from novelmap.api import Configurable, PatchEmbeddingEstimator, UserError
 from pydantic import BaseModel, ConfigDict, Field
 
 from novelmap_mahalanobis.gaussian import Gaussian, fit_gaussian
@@ -45,37 +44,17 @@ class MahalanobisParams(BaseModel):
     embed_batch_size: int = Field(32, ge=1, description="images per segmenter call when embedding")
 
 
-class MahalanobisNovelty(Configurable, NoveltyEstimator):
+class MahalanobisNovelty(Configurable, PatchEmbeddingEstimator):
     """Mahalanobis distance of each patch embedding from a Gaussian of the labelled ones."""
 
     # The one declaration of the parameters: Configurable derives the keyword-only
     # constructor from it, validates what it is given and keeps each as an attribute.
     Params = MahalanobisParams
-
-    # -- NoveltyEstimator -------------------------------------------------------
-    def fit(
-        self, pool: LabelledPool, segmenter: Segmenter, *, grid: Grid, seed: int
-    ) -> MahalanobisNovelty:
-        """Embed every labelled cell and fit the Gaussian to its patch vectors."""
-        images = _check_images(pool.images, None, "mahalanobis novelty fit")
-        if len(images) == 0:
-            raise UserError(
-                "mahalanobis novelty fit: the labelled pool is empty; expected >= 1 cell"
-            )
-        self.layer_ = self.layer if self.layer is not None else segmenter.default_layer
-        # Kept for score(): the pipeline scores with the segmenter the estimator was fitted on.
-        self.segmenter_ = segmenter
-        emb = self._embed(images)
-        return self.fit_vectors(emb.reshape(-1, emb.shape[-1]), seed=seed)
-
-    def score(self, images: np.ndarray, cells: Sequence[Cell]) -> np.ndarray:
-        """Heatmaps ``(N, h, w)`` float32: the distance of every patch embedding."""
-        if not hasattr(self, "segmenter_"):
-            raise RuntimeError("MahalanobisNovelty.score called before fit")
-        images = _check_images(images, cells, "mahalanobis novelty score")
-        emb = self._embed(images)
-        n, h, w, d = emb.shape
-        return self.distance(emb.reshape(-1, d)).reshape(n, h, w)
+    # Starts the error lines of the fit and score that PatchEmbeddingEstimator supplies:
+    # fit embeds every labelled cell (layer ``layer``, ``embed_batch_size`` images per
+    # call) and hands the patch vectors to fit_vectors, keeping the segmenter for score;
+    # score embeds the images the same way and reshapes novelty() into heatmaps.
+    who = "mahalanobis novelty"
 
     # -- on plain vectors (also what benchmarks and tests call) -----------------
     def fit_vectors(self, vectors: np.ndarray, *, seed: int = 0) -> MahalanobisNovelty:
@@ -97,6 +76,10 @@ class MahalanobisNovelty(Configurable, NoveltyEstimator):
         self.n_vectors_ = len(vectors)
         return self
 
+    def novelty(self, vectors: np.ndarray) -> np.ndarray:
+        """Novelty ``(n,)`` float32 of embedding vectors ``(n, D)``: their distance."""
+        return self.distance(vectors)
+
     def distance(self, vectors: np.ndarray) -> np.ndarray:
         """Mahalanobis distance ``(n,)`` float32 of embedding vectors ``(n, D)``."""
         if not hasattr(self, "gaussian_"):
@@ -109,34 +92,3 @@ class MahalanobisNovelty(Configurable, NoveltyEstimator):
                 f"got shape {vectors.shape} (was the segmenter or layer changed after fit?)"
             )
         return self.gaussian_.distance(vectors).astype(np.float32)
-
-    # -- helpers ----------------------------------------------------------------
-    def _embed(self, images: np.ndarray) -> np.ndarray:
-        """``(N, h, w, D)`` float32 embeddings, ``embed_batch_size`` images per call."""
-        parts = []
-        for i in range(0, len(images), self.embed_batch_size):
-            batch = images[i : i + self.embed_batch_size]
-            out = np.asarray(self.segmenter_.embed(batch, self.layer_), dtype=np.float32)
-            if out.ndim != 4 or out.shape[0] != len(batch):
-                raise UserError(
-                    f"mahalanobis novelty: segmenter.embed returned shape {out.shape} for "
-                    f"{len(batch)} images; expected (N, h, w, D)"
-                )
-            parts.append(out)
-        emb = np.concatenate(parts)
-        if not np.isfinite(emb).all():
-            raise UserError(
-                f"mahalanobis novelty: the segmenter's embeddings of layer {self.layer_!r} hold "
-                "NaN or infinite values (did its training diverge?)"
-            )
-        return emb
-
-
-def _check_images(images: np.ndarray, cells: Sequence[Cell] | None, where: str) -> np.ndarray:
-    """``images`` as an ``(N, H, W, C)`` array, with one cell per image if cells are given."""
-    images = np.asarray(images)
-    if images.ndim != 4:
-        raise UserError(f"{where}: expected images of shape (N, H, W, C), got shape {images.shape}")
-    if cells is not None and len(cells) != len(images):
-        raise UserError(f"{where}: {len(images)} images but {len(cells)} cells; expected one each")
-    return images

@@ -7,7 +7,7 @@ in it whose name is one of the hooks in ``novelmap.hookspecs``.
 
 from __future__ import annotations
 
-from novelmap import hookimpl
+from novelmap.api import hookimpl
 
 from novelmap_mahalanobis.estimator import MahalanobisNovelty
 
