@@ -47,6 +47,7 @@ from novelmap.interfaces import (
 )
 from novelmap.params import Configurable
 from novelmap.records import MissionRecord
+from novelmap.threads import torch_threads
 from novelmap.windowed import (
     RasterSource,
     Validity,
@@ -132,6 +133,7 @@ __all__ = [
     # torch devices
     "DEVICE_NAMES",
     "resolve_device",
+    "torch_threads",
     # lazy map arrays, for worlds larger than memory
     "WindowedRaster",
     "RasterSource",

@@ -21,11 +21,10 @@ registered plugin, never an internal error of novelmap's.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,6 +63,7 @@ from novelmap.scoring import NoveltyField, score_map
 from novelmap.seeding import derive_rng, derive_seed
 from novelmap.shared_forward import SharedForward
 from novelmap.starts import mission_start
+from novelmap.threads import torch_threads
 from novelmap.windowed import any_labelled
 
 
@@ -709,22 +709,6 @@ class _CheckedEstimator:
         return self.loop._score(images, cells)
 
 
-@contextlib.contextmanager
-def _torch_threads(threads: int | None) -> Iterator[None]:
-    """Set torch's thread count for the run and give the caller's back afterwards."""
-    if not threads:
-        yield
-        return
-    import torch
-
-    saved = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(saved)
-
-
 def run_pipeline(
     config: Any,
     *,
@@ -792,7 +776,7 @@ def _run_locked(
     with terminal_reporter(registry.pm, enabled=progress):
         try:
             events.run_started(run_dir, cfg.missions.count, len(done))
-            with _torch_threads(cfg.threads):
+            with torch_threads(cfg.threads):
                 loop = MissionLoop(cfg, registry, store, events, plan)
                 if done:
                     loop.restore(done)

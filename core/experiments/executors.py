@@ -58,6 +58,7 @@ import novelmap
 from novelmap.errors import DamagedRunError, PluginError, UserError
 from novelmap.reporting import registered
 from novelmap.results import FAILED, RunStore, write_text
+from novelmap.threads import torch_threads
 
 if TYPE_CHECKING:
     import pluggy
@@ -139,16 +140,12 @@ def limited_threads(threads: int) -> Iterator[None]:
     detects, so the environment variable alone is not enough. Everything is
     restored afterwards, which matters for runs in the driver's own process.
     """
-    import torch
-
     saved_env = {name: os.environ.get(name) for name in _THREAD_ENV}
-    saved_threads = torch.get_num_threads()
     os.environ.update(dict.fromkeys(_THREAD_ENV, str(threads)))
-    torch.set_num_threads(threads)
     try:
-        yield
+        with torch_threads(threads):
+            yield
     finally:
-        torch.set_num_threads(saved_threads)
         for name, value in saved_env.items():
             if value is None:
                 os.environ.pop(name, None)

@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 import torch.utils.deterministic
 
-from novelmap.api import UserError
+from novelmap.api import UserError, torch_threads
 
 #: A band whose standard deviation is below this is treated as constant
 #: (divided by 1) instead of being blown up by a near-zero denominator.
@@ -192,20 +192,17 @@ def torch_runtime(threads: int | None, deterministic: bool = False) -> Iterator[
     tenth of a training step here; it is switched off for the block.
     """
     fill = torch.utils.deterministic
-    old_threads = torch.get_num_threads()
     old_det = torch.are_deterministic_algorithms_enabled()
     old_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     old_fill = fill.fill_uninitialized_memory
-    try:
-        if threads is not None:
-            torch.set_num_threads(threads)
-        if deterministic:
-            torch.use_deterministic_algorithms(True, warn_only=True)
-            fill.fill_uninitialized_memory = False
-        yield
-    finally:
-        if threads is not None:
-            torch.set_num_threads(old_threads)
-        if deterministic:
+    with torch_threads(threads):
+        if not deterministic:
+            yield
+            return
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        fill.fill_uninitialized_memory = False
+        try:
+            yield
+        finally:
             torch.use_deterministic_algorithms(old_det, warn_only=old_warn)
             fill.fill_uninitialized_memory = old_fill
