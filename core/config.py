@@ -41,6 +41,7 @@ from pydantic import (
 from pydantic.fields import FieldInfo
 
 from novelmap.errors import UserError
+from novelmap.grid import Grid
 from novelmap.interfaces import KINDS
 from novelmap.registry import Registry, get_registry
 from novelmap.yaml_loading import YamlProblem, cut, load_yaml, show
@@ -163,6 +164,12 @@ class MissionsConfig(_Strict):
             given = show(start) if isinstance(start, str) else "a list of cells"
             raise ValueError(f"given, but missions.start is {given}; it is used with start: fixed")
         return value
+
+    def grid_for(self, height: int, width: int) -> Grid:
+        """The grid these missions cut a ``height x width`` px map into."""
+        return Grid.for_map(
+            height, width, cell_size=self.cell_size, border=self.border, margin=self.margin
+        )
 
 
 class EvaluationConfig(_Strict):

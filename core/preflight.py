@@ -40,7 +40,7 @@ class RunPlan:
 def _grid(cfg: PipelineConfig, m: MapInfo) -> Grid | None:
     ms = cfg.missions
     try:
-        return Grid.for_map(*m.shape, cell_size=ms.cell_size, border=ms.border, margin=ms.margin)
+        return ms.grid_for(*m.shape)
     except UserError:
         return None
 

@@ -34,3 +34,17 @@ def test_every_plugin_folder_is_placed():
 def test_the_page_is_one_page():
     # A screenful or two: the layout and the flow, not a module-by-module manual.
     assert len(PAGE.splitlines()) <= 90
+
+
+def test_import_names_follow_the_folders():
+    # One rule a reader (and an editor's "go to definition" through pyproject)
+    # can follow: plugins/<folder> is novelmap_<folder>, core is novelmap.
+    import tomllib
+
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    dirs = setuptools["package-dir"]
+    assert dirs.pop("novelmap") == "core"
+    assert dirs == {f"novelmap_{Path(folder).name}": folder for folder in dirs.values()}
+    assert all(folder.startswith("plugins/") for folder in dirs.values())
+    on_disk = {p.name for p in (ROOT / "plugins").iterdir() if (p / "__init__.py").exists()}
+    assert {Path(folder).name for folder in dirs.values()} == on_disk

@@ -109,3 +109,31 @@ def test_report_errors(tmp_path, matrix_dir):
         write_report(tmp_path, registry=REGISTRY)
     with pytest.raises(UserError, match="--mission: expected a mission number >= 1, got 0"):
         write_report(matrix_dir, mission=0, registry=REGISTRY)
+
+
+def test_report_cuts_each_map_on_its_own_grid(tmp_path):
+    # A test map of another size is evaluated on its own grid (as the pipeline does),
+    # and the report's defaults are the config models', not copies of them.
+    from support_worlds import ortho_world, ramp_image, write_png
+
+    from novelmap.experiments.report import _evaluated, _grid
+
+    for name, shape in [("survey", (64, 96)), ("test", (48, 40))]:
+        write_png(tmp_path / f"{name}.png", ramp_image(shape, 3))
+        write_png(tmp_path / f"{name}-labels.png", np.zeros(shape, np.uint8))
+    world = ortho_world(
+        image=str(tmp_path / "survey.png"),
+        labels=str(tmp_path / "survey-labels.png"),
+        test_image=str(tmp_path / "test.png"),
+        test_labels=str(tmp_path / "test-labels.png"),
+        class_names=["a"],
+    ).load()
+    config = {"missions": {"cell_size": 16}, "evaluation": {"map": "test"}}
+    assert _grid(world, config).shape == (4, 6)
+    data, grid = _evaluated(world, config)
+    assert data is world.test and grid.shape == (3, 2)
+    data, grid = _evaluated(world, {"missions": {"cell_size": 16}})
+    assert data is world.survey and grid.shape == (4, 6)
+    # Without a missions section the default cell (128 px) leaves no cell of 64 x 96 px.
+    with pytest.raises(UserError):
+        _grid(world, {})

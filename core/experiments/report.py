@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from novelmap.config import EvaluationConfig, MissionsConfig
 from novelmap.errors import UserError
 from novelmap.experiments.matrix import MATRIX_JSON, canonical, is_run_dir
 from novelmap.experiments.path_render import plot_path
@@ -56,7 +57,7 @@ from novelmap.experiments.summary import (
 )
 from novelmap.grid import Grid
 from novelmap.heatmap import cell_novelty, heatmap_gradient
-from novelmap.interfaces import Cell
+from novelmap.interfaces import Cell, MapData
 from novelmap.palette import class_palette, colour_lookup, ignore_colour
 from novelmap.registry import Registry, get_registry
 from novelmap.results import MARKER, RUN_JSON, write_text
@@ -105,13 +106,16 @@ class _Worlds:
 
 
 def _grid(world, config: dict[str, Any]) -> Grid:
-    m = config.get("missions") or {}
-    return Grid.for_map(
-        *world.survey.shape,
-        cell_size=m.get("cell_size", 128),
-        border=m.get("border", "drop"),
-        margin=m.get("margin", 0),
-    )
+    """The survey's grid, as the run cut it (the config's defaults from its model)."""
+    return MissionsConfig.model_validate(config.get("missions") or {}).grid_for(*world.survey.shape)
+
+
+def _evaluated(world, config: dict[str, Any]) -> tuple[MapData, Grid]:
+    """The map the run's mIoU and saved predictions are of, and its own grid."""
+    evaluation = EvaluationConfig.model_validate(config.get("evaluation") or {})
+    data = world.test if evaluation.map == "test" and world.test is not None else world.survey
+    missions = MissionsConfig.model_validate(config.get("missions") or {})
+    return data, missions.grid_for(*data.shape)
 
 
 def _mission_of(run: RunData, mission: int) -> int:
@@ -269,11 +273,7 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
         n = _mission_of(run, mission)
         world = worlds.get(run.config)
         grid = _grid(world, run.config)
-        truth_map = (
-            world.test
-            if (run.config.get("evaluation") or {}).get("map") == "test"
-            else world.survey
-        )
+        truth_map, truth_grid = _evaluated(world, run.config)
         flown = run.path(n)["path"]
         earlier = [tuple(c) for m in range(1, n) for c in run.collected(m)]
         maps = run.maps(n) if run.has_maps(n) else {}
@@ -287,13 +287,13 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
             pred = label_image(
                 maps["prediction"], world.class_names, world.ignore_index, world.class_colours
             )
-            _show(row[1], pred, grid)
+            _show(row[1], pred, truth_grid)
         row[1].set_title(f"prediction after mission {n}", fontsize=9)
-        truth = _grid_area(truth_map.labels, grid, world.ignore_index)
+        truth = _grid_area(truth_map.labels, truth_grid, world.ignore_index)
         _show(
             row[2],
             label_image(truth, world.class_names, world.ignore_index, world.class_colours),
-            grid,
+            truth_grid,
         )
         row[2].set_title("ground truth", fontsize=9)
         novelty = maps.get("patch_novelty", maps.get("cell_novelty"))
