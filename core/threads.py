@@ -1,15 +1,20 @@
-"""torch's thread count: the one place that sets it, always for a block.
+"""Thread counts: the one place that sets them.
 
 A library call (``novelmap.run``), a matrix run in the driver's process and a
 segmenter's fit each want their own count, and the caller's must come back
-afterwards; so nothing sets it except through :func:`torch_threads`, apart
-from ``novelmap serve``, which sets it once for its own process's lifetime.
+afterwards; so nothing sets torch's count except through :func:`torch_threads`,
+apart from ``novelmap serve``, which sets it once for its own process's
+lifetime.
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+
+#: The variables the native thread pools (OpenMP, MKL, OpenBLAS) read when they load;
+#: matrix workers start with them set to their share of the cores.
+THREAD_ENV: tuple[str, ...] = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 @contextlib.contextmanager

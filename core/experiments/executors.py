@@ -58,7 +58,7 @@ import novelmap
 from novelmap.errors import DamagedRunError, PluginError, UserError
 from novelmap.reporting import registered
 from novelmap.results import FAILED, RunStore, write_text
-from novelmap.threads import torch_threads
+from novelmap.threads import THREAD_ENV, torch_threads
 
 if TYPE_CHECKING:
     import pluggy
@@ -70,10 +70,9 @@ RunFunction = Callable[[dict[str, Any], str], Any]
 """Runs one pipeline: takes the resolved config dict and the run directory."""
 
 _ANSI_RE = re.compile(r"\x1b\[[0-9;]*m")
+
+
 # Thread pools of the numeric libraries, read when they are first imported.
-_THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-
-
 @dataclass(frozen=True)
 class RunTask:
     """One run as plain, picklable data."""
@@ -140,8 +139,8 @@ def limited_threads(threads: int) -> Iterator[None]:
     detects, so the environment variable alone is not enough. Everything is
     restored afterwards, which matters for runs in the driver's own process.
     """
-    saved_env = {name: os.environ.get(name) for name in _THREAD_ENV}
-    os.environ.update(dict.fromkeys(_THREAD_ENV, str(threads)))
+    saved_env = {name: os.environ.get(name) for name in THREAD_ENV}
+    os.environ.update(dict.fromkeys(THREAD_ENV, str(threads)))
     try:
         with torch_threads(threads):
             yield
