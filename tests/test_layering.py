@@ -211,3 +211,20 @@ def test_importing_the_plugin_api_does_not_import_torch():
         "assert 'torch' in sys.modules\n"
     )
     _python(script)
+
+
+def test_the_docs_plugin_examples_use_only_the_plugin_api():
+    # What a plugin author copies from docs/plugins.md must keep to the declared API;
+    # an executor plugin extends the experiment application and may use its API too.
+    allowed = ("novelmap.api", "novelmap.testing", "novelmap.experiments", "novelmap_")
+    text = (Path(__file__).parents[1] / "docs" / "plugins.md").read_text(encoding="utf-8")
+    found = []
+    for block in re.findall(r"```python\n(.*?)```", text, flags=re.S):
+        for node in ast.walk(ast.parse(block)):
+            modules = []
+            if isinstance(node, ast.Import):
+                modules = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                modules = [node.module]
+            found += [m for m in modules if m.startswith("novelmap") and not m.startswith(allowed)]
+    assert found == []
