@@ -709,6 +709,12 @@ class _CheckedEstimator:
         return self.loop._score(images, cells)
 
 
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
 def run_pipeline(
     config: Any,
     *,
@@ -786,7 +792,9 @@ def _run_locked(
                     "planner": getattr(loop.planner, "role", None),
                     "novelty": getattr(loop.estimator, "role", None),
                 }
-                store.begin(cfg.to_dict(), digest, novelmap.__version__, roles)
+                store.begin(
+                    cfg.to_dict(), digest, novelmap.__version__, roles, threads=_torch_threads()
+                )
                 begun = True
                 for mission in range(len(done) + 1, cfg.missions.count + 1):
                     record = loop.run_mission(mission)

@@ -201,11 +201,14 @@ class RunStore:
         config_hash: str,
         version: str,
         roles: dict[str, str | None] | None = None,
+        threads: int | None = None,
     ) -> None:
         """Record the config this run directory holds; the caller holds the lock.
 
         ``roles`` (the planner's and the estimator's ``role``) go into run.json,
-        where summaries read them.
+        where summaries read them; so does ``threads``, torch's thread count the
+        run computes with (sums are ordered by it, so reproducing a run's numbers
+        needs it; with ``threads: null`` it is not in the config).
         """
         (self.root / COMPLETE).unlink(missing_ok=True)
         write_text(self.root / CONFIG, yaml.safe_dump(config, sort_keys=False))
@@ -216,6 +219,8 @@ class RunStore:
         }
         if roles is not None:
             info["roles"] = roles
+        if threads is not None:
+            info["torch_threads"] = threads
         write_json(self.root / RUN_JSON, info)
 
     def clear(self) -> None:

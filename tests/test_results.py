@@ -88,3 +88,20 @@ def test_atomic_files_get_the_usual_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~umask
+
+
+def test_run_json_records_the_thread_count_the_run_computed_with(tmp_path):
+    # With threads: null the config does not say it, and the numbers depend on it.
+    import json
+
+    import torch
+    from support_experiments import TINY_PIPELINE
+
+    from novelmap.pipeline import run_pipeline
+
+    config = {**TINY_PIPELINE, "missions": {**TINY_PIPELINE["missions"], "count": 1}}
+    result = run_pipeline(config, out=tmp_path / "run")
+    assert json.loads((result.run_dir / "run.json").read_text())["torch_threads"] == 1
+    before = torch.get_num_threads()
+    result = run_pipeline({**config, "threads": None}, out=tmp_path / "run2")
+    assert json.loads((result.run_dir / "run.json").read_text())["torch_threads"] == before
