@@ -58,7 +58,15 @@ from novelmap.progress import terminal_reporter
 from novelmap.records import MissionRecord
 from novelmap.registry import Registry, get_registry
 from novelmap.reporting import MissionEvents, RunEvents
-from novelmap.results import RunStore, json_safe, write_json, write_npz
+from novelmap.results import (
+    MEMORY_STATE,
+    PLANNER_STATE,
+    SEGMENTER_STATE,
+    RunStore,
+    json_safe,
+    write_json,
+    write_npz,
+)
 from novelmap.scoring import NoveltyField, score_map
 from novelmap.seeding import derive_rng, derive_seed
 from novelmap.shared_forward import SharedForward
@@ -239,15 +247,15 @@ class MissionLoop:
         for r in records:
             self.pool_cells.extend(Cell(*c) for c in store.read_path(r.mission)["collected"])
         last = records[-1].mission
-        checkpoint = store.state_file(last, "segmenter.pt")
+        checkpoint = store.state_file(last, SEGMENTER_STATE)
         where_checkpoint = checkpoint.relative_to(store.root)
         self.load_segmenter(checkpoint, lambda problem: store.damaged(where_checkpoint, problem))
-        state = store.read_state_json(last, "planners.json")
-        where_state = store.state_dir(last).relative_to(store.root) / "planners.json"
+        state = store.read_state_json(last, PLANNER_STATE)
+        where_state = store.state_dir(last).relative_to(store.root) / PLANNER_STATE
         self.load_planners(state, lambda problem: store.damaged(where_state, problem))
-        where_memory = store.state_dir(last).relative_to(store.root) / "memory.npz"
+        where_memory = store.state_dir(last).relative_to(store.root) / MEMORY_STATE
         self.load_memory(
-            store.read_state_npz(last, "memory.npz"),
+            store.read_state_npz(last, MEMORY_STATE),
             lambda problem: store.damaged(where_memory, problem),
         )
         self.restore_novelty(last, self._pool(), (records[-1].alpha, records[-1].beta))
@@ -692,11 +700,11 @@ class MissionLoop:
         return state
 
     def _write_state(self, directory: Path) -> None:
-        self.save_segmenter(directory / "segmenter.pt")
+        self.save_segmenter(directory / SEGMENTER_STATE)
         if self.config.output.checkpoints:
-            self.save_segmenter(directory.parent / "segmenter.pt")
-        write_json(directory / "planners.json", self.planner_state())
-        write_npz(directory / "memory.npz", **self.mission_memory().arrays())
+            self.save_segmenter(directory.parent / SEGMENTER_STATE)
+        write_json(directory / PLANNER_STATE, self.planner_state())
+        write_npz(directory / MEMORY_STATE, **self.mission_memory().arrays())
 
 
 class _CheckedEstimator:

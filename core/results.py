@@ -58,6 +58,10 @@ LOG = "log.txt"
 FAILED = "FAILED"
 MISSIONS = "missions"
 STATE = "state"
+#: The files of a mission's ``state/``: what resuming after it needs.
+SEGMENTER_STATE = "segmenter.pt"
+PLANNER_STATE = "planners.json"
+MEMORY_STATE = "memory.npz"
 #: Every top-level entry novelmap writes into a run directory; ``--fresh``
 #: removes these and nothing else.
 OWNED = (COMPLETE, RUN_JSON, METRICS, CONFIG, FAILED, LOG, MISSIONS)
