@@ -347,6 +347,7 @@ EXAMPLE_COUNTS = {
     "dubai-diagnosis": 18,
     "dubai-memory": 51,
     "dubai-memory-core": 33,
+    "calibration": 15,
     "memory": 85,
     "paper": 15,
     "paper-3seeds": 9,
