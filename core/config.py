@@ -183,6 +183,12 @@ class EvaluationConfig(_Strict):
         description="quantiles [low, high] of calibration-map cell novelty giving alpha and "
         "beta, 0 <= low <= high <= 1",
     )
+    thresholds_from: Literal["calibration", "held_out"] = Field(
+        "calibration",
+        description="cells whose novelty quantiles give alpha and beta: the world's "
+        "calibration map where it has one (else held_out), or held_out: pool cells the "
+        "segmenter did not train on, which come from the survey itself",
+    )
 
     @field_validator("quantiles")
     @classmethod

@@ -650,13 +650,17 @@ class MissionLoop:
             raise PluginError(str(exc), plugin=self.label(self.estimator)) from exc
 
     def _calibrate(self, pool: LabelledPool) -> str:
-        """alpha, beta from the calibration map, else from cells the model was not trained on.
+        """alpha, beta from the calibration map (unless ``evaluation.thresholds_from`` is
+        ``held_out``), else from cells the model was not trained on.
 
         Never from the cells it trained on: by construction they are the most
-        familiar, so their quartiles would set the thresholds too low.
+        familiar, so their quartiles would set the thresholds too low. A
+        calibration map of another epoch can err the other way: every cell of
+        it may be more novel than the survey's (docs/results.md, mission memory).
         """
         calib, cgrid = self.world.calibration, self.calibration_grid
-        if calib is not None and cgrid is not None:
+        from_map = self.config.evaluation.thresholds_from == "calibration"
+        if from_map and calib is not None and cgrid is not None:
             _, values = self._score_map(cgrid, calib)
             self.thresholds = self._thresholds(values)
             h, w = calib.shape

@@ -1,5 +1,7 @@
 """A calibration map of another size than the survey gets its own grid, and calibrates."""
 
+import json
+
 import numpy as np
 import scipy.io
 from support_worlds import rit18_arrays, write_png
@@ -82,3 +84,49 @@ def test_rit18_flights_of_different_sizes_calibrate_on_their_own_grid(tmp_path):
     cells = list(Grid(4, 2, 64).cells())
     heat = est.score(np.zeros((len(cells), 64, 64, 3), np.float32), cells)
     assert (record["alpha"], record["beta"]) == novelty_thresholds(heat.mean(axis=(1, 2)))
+
+
+def test_thresholds_from_held_out_ignores_the_calibration_map(tmp_path):
+    # The same world with a calibration map, but alpha and beta from the pool cells
+    # the segmenter held out of training (survey cells), as evaluation.thresholds_from asks.
+    image, labels = _pair(tmp_path, "survey", 256, 256, 0)
+    calib_image, calib_labels = _pair(tmp_path, "calib", 128, 320, 1)
+    config = {
+        "world": {
+            "name": "orthomosaic",
+            "params": {
+                "image": image,
+                "labels": labels,
+                "class_names": ["left", "right"],
+                "calibration_image": calib_image,
+                "calibration_labels": calib_labels,
+            },
+        },
+        "segmenter": {
+            "name": "fcn",
+            "params": {"width": 0.0625, "epochs": 1, "augment": False, "val_fraction": 0.5},
+        },
+        "novelty": {"name": "random", "params": {"seed": 3, "length_scale": 0.5}},
+        "missions": {"count": 1, "energy": 12, "cell_size": 64},
+        "evaluation": {"thresholds_from": "held_out"},
+        "threads": 1,
+    }
+    result = run_pipeline(config, out=tmp_path / "run")
+    record = result.records[0]
+    assert record["calibration"].startswith("held-out pool cells (")
+    # The random field's values at the held-out cells give the thresholds.
+    held = int(record["calibration"].split("(")[1].split()[0])
+    assert held >= 4
+    path = json.loads((result.run_dir / "missions" / "001" / "path.json").read_text())
+    est = RandomNovelty(seed=3, length_scale=0.5)
+    est.prepare((4, 4))
+    est.fit(None, None, seed=0)
+    collected = [tuple(c) for c in path["collected"]]
+    heat = est.score(np.zeros((len(collected), 64, 64, 3), np.float32), collected)
+    values = set(np.round(heat.mean(axis=(1, 2)), 12))
+    alpha, beta = record["alpha"], record["beta"]
+    assert min(values) <= alpha <= beta <= max(values)
+    config["evaluation"] = {}
+    other = run_pipeline(config, out=tmp_path / "run2").records[0]
+    assert other["calibration"].startswith("calibration map")
+    assert (other["alpha"], other["beta"]) != (alpha, beta)
