@@ -21,10 +21,11 @@ def _pair(tmp_path, name, height, width, seed):
     return str(tmp_path / f"{name}.png"), str(tmp_path / f"{name}_labels.png")
 
 
-def test_a_differently_sized_calibration_map_sets_alpha_and_beta(tmp_path):
+def _with_calibration_map(tmp_path) -> dict:
+    """A 4 x 4-cell survey and a 2 x 5-cell calibration map, the random field's novelty."""
     image, labels = _pair(tmp_path, "survey", 256, 256, 0)
-    calib_image, calib_labels = _pair(tmp_path, "calib", 128, 320, 1)  # 2 x 5 cells, survey 4 x 4
-    config = {
+    calib_image, calib_labels = _pair(tmp_path, "calib", 128, 320, 1)
+    return {
         "world": {
             "name": "orthomosaic",
             "params": {
@@ -38,9 +39,12 @@ def test_a_differently_sized_calibration_map_sets_alpha_and_beta(tmp_path):
         "segmenter": {"name": "fcn", "params": {"width": 0.0625, "epochs": 1, "augment": False}},
         "novelty": {"name": "random", "params": {"seed": 3, "length_scale": 0.5}},
         "missions": {"count": 1, "energy": 6, "cell_size": 64},
-        "evaluation": {"quantiles": [0.2, 0.9]},
         "threads": 1,
     }
+
+
+def test_a_differently_sized_calibration_map_sets_alpha_and_beta(tmp_path):
+    config = {**_with_calibration_map(tmp_path), "evaluation": {"quantiles": [0.2, 0.9]}}
     record = run_pipeline(config, out=tmp_path / "run").records[0]
     assert record["calibration"] == "calibration map (320 x 128 px, 5 x 2 cells)"
     # The same field scored on the calibration map's own 2 x 5 grid gives the thresholds.
@@ -89,28 +93,10 @@ def test_rit18_flights_of_different_sizes_calibrate_on_their_own_grid(tmp_path):
 def test_thresholds_from_held_out_ignores_the_calibration_map(tmp_path):
     # The same world with a calibration map, but alpha and beta from the pool cells
     # the segmenter held out of training (survey cells), as evaluation.thresholds_from asks.
-    image, labels = _pair(tmp_path, "survey", 256, 256, 0)
-    calib_image, calib_labels = _pair(tmp_path, "calib", 128, 320, 1)
-    config = {
-        "world": {
-            "name": "orthomosaic",
-            "params": {
-                "image": image,
-                "labels": labels,
-                "class_names": ["left", "right"],
-                "calibration_image": calib_image,
-                "calibration_labels": calib_labels,
-            },
-        },
-        "segmenter": {
-            "name": "fcn",
-            "params": {"width": 0.0625, "epochs": 1, "augment": False, "val_fraction": 0.5},
-        },
-        "novelty": {"name": "random", "params": {"seed": 3, "length_scale": 0.5}},
-        "missions": {"count": 1, "energy": 12, "cell_size": 64},
-        "evaluation": {"thresholds_from": "held_out"},
-        "threads": 1,
-    }
+    config = _with_calibration_map(tmp_path)
+    config["segmenter"]["params"]["val_fraction"] = 0.5
+    config["missions"]["energy"] = 12
+    config["evaluation"] = {"thresholds_from": "held_out"}
     result = run_pipeline(config, out=tmp_path / "run")
     record = result.records[0]
     assert record["calibration"].startswith("held-out pool cells (")
