@@ -721,7 +721,7 @@ class _CheckedEstimator:
         return self.loop._score(images, cells)
 
 
-def _torch_threads() -> int:
+def _current_torch_threads() -> int:
     import torch
 
     return torch.get_num_threads()
@@ -805,7 +805,11 @@ def _run_locked(
                     "novelty": getattr(loop.estimator, "role", None),
                 }
                 store.begin(
-                    cfg.to_dict(), digest, novelmap.__version__, roles, threads=_torch_threads()
+                    cfg.to_dict(),
+                    digest,
+                    novelmap.__version__,
+                    roles,
+                    threads=_current_torch_threads(),
                 )
                 begun = True
                 for mission in range(len(done) + 1, cfg.missions.count + 1):

@@ -60,7 +60,10 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out / run.name
         command = [sys.executable, "-m", "novelmap", "run", str(run / "config.yaml"), "--out"]
         command += [str(out), "-q"] + ([f"--set=threads={threads}"] if threads else [])
-        subprocess.run(command, check=True, env=env)
+        if subprocess.run(command, env=env).returncode != 0:
+            failed += 1
+            print(f"{run.name}: the re-run failed (its error is above)")
+            continue
         problems = differences(run, out)
         failed += bool(problems)
         print(f"{run.name}: {'identical' if not problems else 'differs: ' + ', '.join(problems)}")

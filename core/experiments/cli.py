@@ -169,12 +169,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser("summarize", help="statistics over seeds: summary.csv and summary.md")
     p.add_argument("matrix_dir", help="a matrix directory written by `novelmap matrix`")
-    p.add_argument(
-        "--target",
-        type=_miou,
-        default=0.5,
-        help="mIoU for the images-to-target column (default: 0.5)",
-    )
+    _add_target(p)
     p.set_defaults(func=cmd_summarize)
 
     p = subparsers.add_parser(
@@ -187,13 +182,17 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", default=None, metavar="DIR", help="where to write (default: DIR/report)"
     )
+    _add_target(p)
+    p.set_defaults(func=cmd_report)
+
+
+def _add_target(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--target",
         type=_miou,
         default=0.5,
         help="mIoU for the images-to-target column (default: 0.5)",
     )
-    p.set_defaults(func=cmd_report)
 
 
 __all__ = [
