@@ -130,6 +130,7 @@ def test_overfits_a_tiny_textured_set(textured):
     [
         {"optimizer": "sgd", "lr": 0.01, "batch_norm": False},
         {"class_weights": "inverse_frequency", "upsampling": "bilinear"},
+        {"class_weights": "sqrt_inverse_frequency"},
     ],
 )
 def test_other_options_also_learn(textured, options):
@@ -194,6 +195,17 @@ def test_early_stopping_keeps_the_best_weights():
     y = labels[seg.val_indices_]
     nll = -np.log(np.take_along_axis(p, y[..., None], axis=-1)).mean()
     assert nll == pytest.approx(min(val_losses), rel=1e-4)
+
+
+def test_split_by_class_trains_on_the_only_cell_of_a_class():
+    # Class 2 lives in cell 3 only. Seed 0's random split holds that cell
+    # out (checked first); by_class keeps it in training and still validates.
+    images, labels = random_pool(10, 32, 3, k=2)
+    labels[3, :4, :4] = 2
+    random = quick_fit(images, labels, val_fraction=0.3, epochs=1)
+    assert 3 in random.val_indices_
+    by_class = quick_fit(images, labels, val_fraction=0.3, epochs=1, val_split="by_class")
+    assert 3 not in by_class.val_indices_ and len(by_class.val_indices_) == 3
 
 
 @pytest.mark.parametrize("unlabelled", [0, 1])

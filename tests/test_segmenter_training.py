@@ -12,11 +12,13 @@ from novelmap.errors import UserError
 from novelmap_segmenter_fcn.training import (
     augment_batch,
     band_statistics,
+    cell_class_pixels,
     check_images,
     inverse_frequency_weights,
     pad_labels,
     pad_to_multiple,
     split_validation,
+    split_validation_by_class,
     to_network_input,
 )
 
@@ -88,6 +90,49 @@ def test_inverse_frequency_weights_by_hand():
     np.testing.assert_allclose(w, [2 / 3, 2.0, 0.0])
     counts = np.array([6, 2, 0])
     assert (w * counts)[:2].tolist() == pytest.approx([4.0, 4.0])  # equal total weight
+
+
+def test_square_root_weights_by_hand():
+    labels = np.array([[0, 0, 0, 0, 0, 0, 1, 1, 255, 255]])
+    w = inverse_frequency_weights(labels, 3, 255, power=0.5)
+    np.testing.assert_allclose(w, [np.sqrt(2 / 3), np.sqrt(2.0), 0.0], rtol=1e-6)
+
+
+def test_cell_class_pixels_by_hand():
+    labels = np.array([[[0, 0], [1, 255]], [[2, 2], [2, 1]]])
+    assert cell_class_pixels(labels, 3, 255).tolist() == [[2, 1, 0], [0, 1, 3]]
+
+
+def test_split_by_class_keeps_a_one_cell_class_in_training():
+    # 20 cells of class 0; class 1 only in cell 7. A random 10 % split holds
+    # out cell 7 for some seeds; the class-aware one never does.
+    pixels = np.zeros((20, 2), dtype=np.int64)
+    pixels[:, 0] = 100
+    pixels[7] = [60, 40]
+    random_held = set()
+    for seed in range(60):
+        g = torch.Generator().manual_seed(seed)
+        train, val = split_validation_by_class(pixels, 0.1, g)
+        assert 7 in train and 7 not in val
+        assert len(val) == 2  # class 0 is everywhere: 2 of 20 cells is its 10 %
+        random_held |= set(split_validation(20, 0.1, torch.Generator().manual_seed(seed))[1])
+    assert 7 in random_held
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    pixels=st.lists(st.lists(st.integers(0, 50), min_size=3, max_size=3), min_size=1, max_size=30),
+    fraction=st.floats(0, 0.5),
+    seed=st.integers(0, 1000),
+)
+def test_split_by_class_caps_every_class(pixels, fraction, seed):
+    counts = np.array(pixels, dtype=np.int64)
+    train, val = split_validation_by_class(counts, fraction, torch.Generator().manual_seed(seed))
+    assert sorted(np.concatenate([train, val]).tolist()) == list(range(len(counts)))
+    assert len(val) <= min(int(len(counts) * fraction), len(counts) - 1)
+    assert len(train) >= 1
+    held = counts[val].sum(axis=0)
+    assert np.all(held <= 2 * fraction * counts.sum(axis=0) + 1e-9)
 
 
 @settings(max_examples=40, deadline=None)

@@ -90,11 +90,18 @@ class FCNParams(BaseModel):
     )
     batch_size: int = Field(8, ge=1, description="cells per optimiser step")
     augment: bool = Field(True, description="random flips and 90-degree rotations of each cell")
-    class_weights: Literal["none", "inverse_frequency"] = Field(
-        "none", description="cross-entropy class weights, from the pool's label counts"
+    class_weights: Literal["none", "inverse_frequency", "sqrt_inverse_frequency"] = Field(
+        "none",
+        description="cross-entropy class weights from the pool's label counts: none, "
+        "inverse_frequency, or its square root (milder for rare classes)",
     )
     val_fraction: float = Field(
         0.1, ge=0, lt=1, description="share of the pool held out for early stopping (0: none)"
+    )
+    val_split: Literal["random", "by_class"] = Field(
+        "random",
+        description="how validation cells are drawn: random, or by_class (no class loses "
+        "more than twice val_fraction of its pool pixels, so a rare class always trains)",
     )
     patience: int = Field(
         5, ge=1, description="epochs without a better validation loss before stopping"

@@ -98,6 +98,7 @@ from novelmap_segmenter_fcn.training import (
     apply_symmetry,
     augment_batch,
     band_statistics,
+    cell_class_pixels,
     check_images,
     check_labels,
     draw_symmetries,
@@ -105,6 +106,7 @@ from novelmap_segmenter_fcn.training import (
     pad_labels,
     pad_to_multiple,
     split_validation,
+    split_validation_by_class,
     to_device,
     to_network_input,
     torch_runtime,
@@ -333,15 +335,21 @@ class FCNSegmenter(Configurable, Segmenter):
             self._apply_freeze(self.network_, boundary)
             self.ignore_index_ = ignore_index
             weights = None
-            if self.class_weights == "inverse_frequency":
+            if self.class_weights != "none":
+                power = 0.5 if self.class_weights == "sqrt_inverse_frequency" else 1.0
                 weights = torch.from_numpy(
-                    inverse_frequency_weights(labels, n_classes, ignore_index)
+                    inverse_frequency_weights(labels, n_classes, ignore_index, power)
                 ).to(device)
             x = pad_to_multiple(
                 to_network_input(images, self.band_mean_, self.band_std_), OUTPUT_STRIDE
             )
             y = pad_labels(torch.from_numpy(labels), OUTPUT_STRIDE, ignore_index)
-            train_idx, val_idx = split_validation(len(images), self.val_fraction, generator)
+            if self.val_split == "by_class":
+                train_idx, val_idx = split_validation_by_class(
+                    cell_class_pixels(labels, n_classes, ignore_index), self.val_fraction, generator
+                )
+            else:
+                train_idx, val_idx = split_validation(len(images), self.val_fraction, generator)
             if not ((y[val_idx] != ignore_index).any() and (y[train_idx] != ignore_index).any()):
                 # Nothing labelled on one side of the split: train on everything,
                 # without early stopping.

@@ -155,20 +155,36 @@ def augment_batch(
     return torch.stack(xs), torch.stack(ys)
 
 
-def inverse_frequency_weights(labels: np.ndarray, n_classes: int, ignore_index: int) -> np.ndarray:
-    """Class weights ``total / (n_present * count_c)`` for the classes present, 0 for the others.
+def inverse_frequency_weights(
+    labels: np.ndarray, n_classes: int, ignore_index: int, power: float = 1.0
+) -> np.ndarray:
+    """Class weights ``(total / (n_present * count_c)) ** power`` for the classes
+    present, 0 for the others.
 
-    A class that is present then contributes as much to the loss as any other
-    in total (weighted counts are all ``total / n_present``); an absent class
-    never occurs as a target, so its weight has no effect and is set to 0.
+    With ``power`` 1 a class that is present contributes as much to the loss as
+    any other in total (weighted counts are all ``total / n_present``); with
+    0.5 (``sqrt_inverse_frequency``) a rare class gains the square root of
+    that, enough to keep it in the loss without flooding the map with it. An
+    absent class never occurs as a target, so its weight has no effect and is
+    set to 0.
     """
     flat = labels[labels != ignore_index].ravel()
     counts = np.bincount(flat, minlength=n_classes).astype(np.float64)
     present = counts > 0
     weights = np.zeros(n_classes, dtype=np.float64)
     if present.any():
-        weights[present] = counts.sum() / (present.sum() * counts[present])
+        weights[present] = (counts.sum() / (present.sum() * counts[present])) ** power
     return weights.astype(np.float32)
+
+
+def cell_class_pixels(labels: np.ndarray, n_classes: int, ignore_index: int) -> np.ndarray:
+    """``(N, n_classes)`` pixel counts of each class in each cell of ``labels`` ``(N, H, W)``."""
+    flat = labels.reshape(len(labels), -1).astype(np.int64)
+    valid = flat != ignore_index
+    rows = np.broadcast_to(np.arange(len(labels))[:, None], flat.shape)[valid]
+    counts = np.zeros((len(labels), n_classes), dtype=np.int64)
+    np.add.at(counts, (rows, flat[valid]), 1)
+    return counts
 
 
 def split_validation(
@@ -179,6 +195,37 @@ def split_validation(
     n_val = min(int(n * val_fraction), n - 1)
     order = torch.randperm(n, generator=generator).numpy()
     return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def split_validation_by_class(
+    class_pixels: np.ndarray, val_fraction: float, generator: torch.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Like :func:`split_validation`, but no class loses more than ``2 * val_fraction``
+    of its pool pixels to validation.
+
+    ``class_pixels`` is :func:`cell_class_pixels`' ``(N, K)``. Cells are taken
+    in the same random order; one that would push a class it holds past the
+    cap is skipped, so validation may end up smaller. A class found in one
+    cell, or in two or three of similar size, then always trains: a random
+    split held such a class out of a whole fit about one time in ten, and the
+    model forgot it (docs/results.md, "Stability"). The cap is twice the share
+    because a class present in most cells sits at about ``val_fraction`` by
+    chance; at exactly the share the walk would skip too many cells.
+    """
+    n = len(class_pixels)
+    n_val = min(int(n * val_fraction), n - 1)
+    order = torch.randperm(n, generator=generator).numpy()
+    cap = 2 * val_fraction * class_pixels.sum(axis=0)
+    held = np.zeros(class_pixels.shape[1], dtype=np.int64)
+    val: list[int] = []
+    for i in order:
+        if len(val) == n_val:
+            break
+        if np.all(held + class_pixels[i] <= cap):
+            held += class_pixels[i]
+            val.append(int(i))
+    val_idx = np.sort(np.array(val, dtype=np.int64))
+    return np.setdiff1d(np.arange(n), val_idx), val_idx
 
 
 @contextlib.contextmanager
