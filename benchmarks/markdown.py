@@ -145,7 +145,14 @@ def segmenter(rows: list[dict]) -> str:
     return table(["default fcn, 24 x 24-cell textured map", "figure"], out)
 
 
+def _variant(r: dict) -> str:
+    """The segmenter variant of a mission case (runs before variants: ``default``)."""
+    return r.get("variant", r.get("case", {}).get("variant", "default"))
+
+
 def mission(rows: list[dict]) -> str:
+    if len({_variant(r) for r in rows}) > 1:
+        return mission_variants(rows)
     out = []
     for r in _ran(rows, out, 9):
         for m in r["missions"]:
@@ -162,6 +169,35 @@ def mission(rows: list[dict]) -> str:
         out.append([f"setup {r['setup_s']:.1f} s, peak RSS {r['peak_rss_mb']:.0f} MiB"] + [""] * 8)
     header = ["mission", "planner", "labelled", "fly s", "train s", "refit s", "evaluate s"]
     return table(header + ["cycle s (x last train)", "mIoU"], out)
+
+
+def mission_variants(rows: list[dict]) -> str:
+    """The segmenter variants of ``--mission-segmenters``, each against ``default``'s cycle
+    of the same mission and grid in the same invocation."""
+    out = []
+
+    def lead(r: dict) -> list[str]:
+        grid = r.get("grid") or r.get("case", {}).get("grid", "24x24")
+        return [grid.replace("x", " x "), _variant(r)]
+
+    for r in _ran(rows, out, 11, lead):
+        for m in r["missions"]:
+            pretrain = m.get("pretrain_s")
+            out.append(
+                [
+                    *lead(r),
+                    str(m["mission"]),
+                    str(m["labelled_images"]),
+                    *(f"{m[f'{p}_s']:.1f}" for p in ("train", "refit", "evaluate")),
+                    f"{m['cycle_s']:.1f}",
+                    _x(m.get("cycle_vs_default")),
+                    "-" if pretrain is None else f"{pretrain:.1f}",
+                    _x(m.get("pretrain_vs_default_cycle")),
+                ]
+            )
+    header = ["world", "variant", "mission", "labelled", "train s", "refit s", "evaluate s"]
+    header += ["cycle s", "cycle / default", "pretrain s", "pretrain / default's mission-1 cycle"]
+    return table(header, out)
 
 
 def realtime(rows: list[dict]) -> str:

@@ -35,6 +35,8 @@ QUICK_EXCLUDED = ("scale",)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    from bench_mission import VARIANTS  # light: it imports novelmap only to run a case
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--only", default="", help="comma-separated benchmark names (default: all)")
     p.add_argument("--quick", action="store_true", help="tiny sizes, for the smoke test")
@@ -49,6 +51,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--mission-grids",
         default="24x24",
         help="comma-separated COLSxROWS synthetic worlds of the mission benchmark (e.g. 24x24,50x34)",
+    )
+    p.add_argument(
+        "--mission-segmenters",
+        default="default",
+        type=mission_segmenters,
+        help="comma-separated segmenter variants of the mission benchmark, each timed against "
+        f"'default' in the same invocation (known: {', '.join(VARIANTS)})",
     )
     p.add_argument(
         "--knn-max-pool", type=int, default=1_000_000, help="largest kNN pool benchmarked"
@@ -69,6 +78,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--case", default="", help=argparse.SUPPRESS)
     p.add_argument("--result", default="", help=argparse.SUPPRESS)
     return p.parse_args(argv)
+
+
+def mission_segmenters(text: str) -> str:
+    """``--mission-segmenters`` checked against ``bench_mission.VARIANTS`` (an unknown
+    name is argparse's one-line error listing the known ones), kept as given."""
+    from bench_mission import variant_names
+
+    variant_names(text)
+    return text
 
 
 def selected(options: argparse.Namespace) -> list[str]:
@@ -194,6 +212,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             row = run_case(name, case, options)
             rows.append(row)
             print(f"[{name}] {bench.summary(row)}", flush=True)
+        # Figures across cases (ratios to another case of the same invocation): here,
+        # where every case's result is known; each case ran in its own subprocess.
+        if hasattr(bench, "combine"):
+            rows = bench.combine(rows)
+            for line in getattr(bench, "combined_summary", lambda rows: [])(rows):
+                print(f"[{name}] {line}", flush=True)
         report["benchmarks"][name] = rows
     report["total_wall_s"] = time.perf_counter() - t0
     report["loadavg_end"] = list(os.getloadavg())

@@ -120,6 +120,75 @@ def test_mission_case_reads_the_pipeline_phase_times():
     )
 
 
+@pytest.fixture(scope="module")
+def variants_report(tmp_path_factory) -> dict:
+    """``run.py --quick --only mission --mission-segmenters default,frozen``: two cases,
+    each in its own subprocess, the ratios to ``default`` added by the parent."""
+    out = tmp_path_factory.mktemp("bench") / "variants.json"
+    cmd = [sys.executable, str(BENCH / "run.py"), "--quick", "--only", "mission"]
+    cmd += ["--mission-segmenters", "default,frozen", "--repeats", "1", "--threads", "1"]
+    proc = subprocess.run(cmd + ["--out", str(out)], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(out.read_text())
+
+
+def test_mission_segmenter_variants_report_pretraining_and_ratios_to_default(variants_report):
+    default, frozen = variants_report["benchmarks"]["mission"]
+    assert "error" not in default and "error" not in frozen, (default, frozen)
+    assert (default["variant"], frozen["variant"]) == ("default", "frozen")
+    assert "variant" not in default["case"]  # the default case is today's case
+    assert "segmenter.params.freeze=encoder" in frozen["case"]["overrides"]
+    assert "segmenter.params.pretrain_steps=2" in frozen["case"]["overrides"]
+    # Pretraining ran (a fresh cache) in mission 1 only, and is not part of a cycle.
+    assert default["pretrain_s"] is None and frozen["pretrain_s"] > 0
+    assert frozen["missions"][0]["pretrain_s"] == frozen["pretrain_s"]
+    assert frozen["missions"][1]["pretrain_s"] is None
+    for m in frozen["missions"]:
+        assert m["cycle_s"] == pytest.approx(sum(m[f"{p}_s"] for p in bench_mission.PHASES))
+    assert [m["cycle_vs_default"] for m in default["missions"]] == [1.0, 1.0]
+    for m, base in zip(frozen["missions"], default["missions"], strict=True):
+        assert m["cycle_vs_default"] == pytest.approx(m["cycle_s"] / base["cycle_s"])
+    first = default["missions"][0]["cycle_s"]
+    assert frozen["pretrain_vs_default_cycle"] == pytest.approx(frozen["pretrain_s"] / first)
+    assert default["pretrain_vs_default_cycle"] is None
+    text = markdown.render(variants_report)
+    assert "| world | variant | mission | labelled | train s |" in text
+    assert "| 4 x 4 | frozen | 1 | " in text and "| 4 x 4 | default | 2 | " in text
+
+
+def test_mission_variant_ratios_are_none_without_a_default_case():
+    def row(variant, cycles, pretrain):
+        missions = [
+            {"mission": i + 1, "cycle_s": c, "pretrain_s": pretrain if i == 0 else None}
+            for i, c in enumerate(cycles)
+        ]
+        return {"grid": "4x4", "variant": variant, "missions": missions, "pretrain_s": pretrain}
+
+    rows = bench_mission.combine([row("frozen", [2.0, 1.0], 3.0), row("finetuned", [2.0], 3.0)])
+    for r in rows:
+        assert r["pretrain_vs_default_cycle"] is None
+        assert all(m["cycle_vs_default"] is None for m in r["missions"])
+    rows = bench_mission.combine(
+        [{"case": {"grid": "4x4"}, "error": "exit 1: boom"}, row("frozen", [2.0], 3.0)]
+    )
+    assert rows[1]["missions"][0]["cycle_vs_default"] is None  # the default case failed
+    rows = bench_mission.combine([row("default", [4.0, 2.0], None), row("frozen", [2.0, 1.0], 3.0)])
+    assert [m["cycle_vs_default"] for m in rows[1]["missions"]] == [0.5, 0.5]
+    assert rows[1]["pretrain_vs_default_cycle"] == 0.75
+
+
+def test_mission_segmenters_default_to_todays_cases_and_refuse_unknown_names(capsys):
+    assert suite.parse_args([]).mission_segmenters == "default"
+    (case,) = bench_mission.cases(quick_options())
+    assert "variant" not in case and not any("pretrain" in o for o in case["overrides"])
+    cases = bench_mission.cases(quick_options(mission_segmenters="default,finetuned"))
+    assert [c.get("variant", "default") for c in cases] == ["default", "finetuned"]
+    with pytest.raises(SystemExit):
+        suite.parse_args(["--mission-segmenters", "default,nope"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "unknown segmenter variant(s) nope; known: default, frozen, finetuned" in err
+
+
 def test_selection_keeps_scale_out_of_quick_unless_named():
     assert "scale" not in suite.selected(quick_options(only=""))
     assert suite.selected(quick_options(only="scale,knn")) == ["scale", "knn"]
