@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from support_experiments import record, write_matrix, write_run
 
 from novelmap.errors import UserError
+from novelmap.experiments.stability import forgotten_classes, worst_drop
 from novelmap.experiments.summary import (
     class_balance,
     images_to_target,
@@ -288,6 +289,76 @@ def test_cells_re_flown_per_mission_and_n_a_for_older_records(tmp_path):
     assert "| planner=small_lawnmower | 1 | n/a | n/a | n/a | n/a |" in text
     assert "| planner=big_lawnmower | 1 | 0.0 | 4.0 | n/a | n/a |" in text
     assert "**Cells re-flown**" in text and "least 70 % (0.70)" in text
+
+
+def _iou_records(ious):
+    """One record per mission with these per-class IoUs (mIoU 0.5, 10 images a mission)."""
+    return [record(k + 1, 0.5, 10 * (k + 1)) | {"iou": iou} for k, iou in enumerate(ious)]
+
+
+def test_forgotten_classes_and_worst_drop_by_hand():
+    # water: 0.1, 0.6, 0.2, 0.7, 0.15: learnt at mission 2, forgotten at 3 (and again at 5).
+    # grass: 0.9, NaN (skipped), 0.3: a fall of 0.6 from its best, not below 0.25.
+    water = [0.1, 0.6, 0.2, 0.7, 0.15]
+    grass = [0.9, math.nan, 0.3, 0.3, 0.3]
+    records = _iou_records([{"water": w, "grass": g} for w, g in zip(water, grass, strict=True)])
+    assert forgotten_classes(records) == {"water": 3}
+    assert worst_drop(records) == pytest.approx(0.6)  # grass 0.9 -> 0.3 (water: 0.7 -> 0.15)
+    # A null IoU (NaN as written) or one below 0.25 at the first mission: nothing forgotten.
+    records = _iou_records([{"tree": 0.1}, {"tree": None}, {}])
+    assert forgotten_classes(records) == {} and worst_drop(records) == 0.0
+    assert worst_drop([record(1, 0.5, 10)]) is None  # no per-class IoU: undefined
+
+
+def test_forgotten_classes_and_worst_drop_per_method(tmp_path):
+    runs = []
+    # ipp seed 0: water 0.1, 0.6, 0.2, 0.7, forgotten at mission 3 and counted once;
+    # worst drop 0.4 (0.6 -> 0.2). The null grass IoU of mission 2 is skipped: grass
+    # rises 0.3 -> 0.3 -> 0.5 and never drops. Seed 1 never drops.
+    ious = {
+        0: [
+            {"water": 0.1, "grass": 0.3},
+            {"water": 0.6, "grass": None},
+            {"water": 0.2, "grass": 0.3},
+            {"water": 0.7, "grass": 0.5},
+        ],
+        1: [{"water": v, "grass": v} for v in (0.2, 0.4, 0.6, 0.8)],
+    }
+    for seed in (0, 1):
+        name = f"planner.name=ipp__seed={seed}"
+        records = _iou_records(ious[seed])
+        write_run(tmp_path / name, _config("ipp", seed), records)
+        runs.append((name, {"planner.name": "ipp", "seed": seed}))
+    _add(runs, tmp_path, "small_lawnmower", 0, [0.3, 0.4, 0.5], [10, 20, 30])  # no "iou"
+    write_matrix(tmp_path, runs)
+    s = summarize(tmp_path)
+    ipp, lawn = _by_label(s)["planner=ipp"], _by_label(s)["planner=small_lawnmower"]
+    assert (ipp.iou_runs, ipp.forgotten_runs, ipp.forgotten_classes) == (2, 1, 1)
+    # Worst drops 0.4 and 0: mean 0.2, s = 0.2828, t(1) = 12.706.
+    assert ipp.worst_drop.mean == pytest.approx(0.2)
+    assert ipp.worst_drop.half_width == pytest.approx(T_975_1 * math.sqrt(0.08) / math.sqrt(2))
+    assert lawn.iou_runs == 0 and lawn.worst_drop is None
+    csv_path, md_path = write_summary(s)
+    rows = {r["method"]: r for r in csv.DictReader(csv_path.open())}
+    assert (rows["planner=ipp"]["forgotten_runs"], rows["planner=ipp"]["forgotten_classes"]) == (
+        "1",
+        "1",
+    )
+    assert float(rows["planner=ipp"]["worst_drop_mean"]) == pytest.approx(0.2)
+    assert float(rows["planner=ipp"]["worst_drop_ci_high"]) == pytest.approx(
+        0.2 + T_975_1 * math.sqrt(0.08) / math.sqrt(2), rel=1e-5
+    )
+    small = rows["planner=small_lawnmower"]
+    assert [small[k] for k in ("forgotten_runs", "forgotten_classes", "worst_drop_mean")] == [
+        "",
+        "",
+        "",
+    ]
+    text = md_path.read_text()
+    assert "| method | n | forgotten | worst drop |" in text
+    assert "| planner=ipp | 2 | 1 of 2 runs, 1 class | 0.20 ± 2.54 |" in text
+    assert "| planner=small_lawnmower | 1 | n/a | n/a |" in text
+    assert "below 0.25 after reaching 0.5" in text and "**Worst drop**" in text
 
 
 def test_without_an_oracle_the_summary_says_so(tmp_path):

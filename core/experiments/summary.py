@@ -35,6 +35,14 @@ Student-t confidence interval over a method's runs; one run has no interval):
   mission flew that an earlier mission had annotated (mean over runs per
   mission; all missions: each run's sum). Records written before the field
   existed lack it: n/a.
+* **Classes forgotten**: from the records' per-class ``iou`` (a class whose IoU
+  is null in a mission, absent from the map, is skipped there). A class of a
+  run is forgotten at the first mission whose IoU is below 0.25 after an
+  earlier mission's reached 0.5 (``FORGOTTEN_IOU`` and ``LEARNT_IOU`` in
+  ``stability``), and counted once; per method, the runs with a forgotten
+  class and the (run, class) pairs forgotten. **Worst drop**: per run, the
+  largest fall of a class's IoU below its best in the earlier missions (0:
+  none fell). Records without per-class IoUs: n/a.
 * **Class balance**: each class's share of the labelled pixels after the last
   mission (``pool_class_pixels``), and their entropy divided by log(number of
   classes): 1 is perfectly balanced, 0 is one class only.
@@ -65,6 +73,13 @@ import yaml
 
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.experiments.matrix import canonical, read_matrix_json, run_status
+from novelmap.experiments.stability import (
+    FORGOTTEN_IOU,
+    LEARNT_IOU,
+    forgotten_classes,
+    has_class_ious,
+    worst_drop,
+)
 from novelmap.records import MissionRecord
 from novelmap.results import CONFIG, METRICS, RunStore, write_text
 
@@ -449,6 +464,12 @@ class MethodSummary:
     revisited: list[Interval | None]
     #: Each run's ``revisited_cells`` summed over its missions (runs whose records all have it).
     revisited_total: Interval | None
+    #: Runs with per-class IoUs; of them, those with a forgotten class; (run, class) pairs.
+    iou_runs: int
+    forgotten_runs: int
+    forgotten_classes: int
+    #: Each run's worst drop of a class's IoU below its earlier best.
+    worst_drop: Interval | None
     class_share: dict[str, Interval | None]
     class_entropy: Interval | None
     is_lawnmower: bool
@@ -574,6 +595,7 @@ def _summarize_method(
     totals = [sum(v) for v in revisits if v and all(x is not None for x in v)]
     balances = [class_balance(r.records) for r in runs]
     balances = [b for b in balances if b is not None]
+    forgotten = [forgotten_classes(r.records) for r in runs if has_class_ious(r.records)]
     return MethodSummary(
         label=method.label,
         assignment=method.assignment,
@@ -590,6 +612,10 @@ def _summarize_method(
         catch_vs_oracle=mean_interval(relative),
         revisited=revisited,
         revisited_total=mean_interval(totals),
+        iou_runs=len(forgotten),
+        forgotten_runs=sum(1 for f in forgotten if f),
+        forgotten_classes=sum(len(f) for f in forgotten),
+        worst_drop=mean_interval([worst_drop(r.records) for r in runs]),
         class_share={c: mean_interval([b[0].get(c, 0.0) for b in balances]) for c in class_names},
         class_entropy=mean_interval([b[1] for b in balances]),
         is_lawnmower=bool(runs) and all(r.planner_role == "baseline" for r in runs),
@@ -643,6 +669,9 @@ def summary_rows(summary: Summary) -> list[dict[str, Any]]:
         for k in range(summary.missions):
             row.update(_interval_columns(f"revisited_m{k + 1}", m.revisited[k]))
         row.update(_interval_columns("revisited_total", m.revisited_total))
+        row["forgotten_runs"] = m.forgotten_runs if m.iou_runs else ""
+        row["forgotten_classes"] = m.forgotten_classes if m.iou_runs else ""
+        row.update(_interval_columns("worst_drop", m.worst_drop))
         row.update(_interval_columns("class_entropy", m.class_entropy))
         for c in summary.class_names:
             share = m.class_share.get(c)
@@ -674,6 +703,10 @@ def fmt(value: Interval | None, digits: int = 3, percent: bool = False) -> str:
 
 def _or_na(text: str, value: Interval | None) -> str:
     return NOT_AVAILABLE if value is None else text
+
+
+def _count(n: int, one: str, many: str | None = None) -> str:
+    return f"{n} {one if n == 1 else (many or one + 's')}"
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -736,6 +769,25 @@ def markdown_tables(summary: Summary) -> list[str]:
         ["method", "n"] + [f"mission {k + 1}" for k in range(summary.missions)] + ["all missions"],
         rows,
     )
+
+    lines += [
+        "### Classes forgotten",
+        "",
+        f"Classes whose IoU fell below {FORGOTTEN_IOU:g} after reaching {LEARNT_IOU:g} (each "
+        "class of a run once); worst drop: a run's largest fall of a class's IoU below its best "
+        f"in the earlier missions ({NOT_AVAILABLE}: the records have no per-class IoU).",
+        "",
+    ]
+    rows = []
+    for m in ms:
+        forgot = NOT_AVAILABLE
+        if m.iou_runs:
+            forgot = (
+                f"{m.forgotten_runs} of {_count(m.iou_runs, 'run')}, "
+                f"{_count(m.forgotten_classes, 'class', 'classes')}"
+            )
+        rows.append([m.label, str(m.n_runs), forgot, _or_na(fmt(m.worst_drop, 2), m.worst_drop)])
+    lines += _table(["method", "n", "forgotten", "worst drop"], rows)
 
     lines += [
         "### High-novelty cells caught",
