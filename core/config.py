@@ -49,8 +49,10 @@ from novelmap.yaml_loading import YamlProblem, cut, load_yaml, show
 #: Bumped whenever a default changes what a run computes (2: mission memory on
 #: by default, spread starts that do not cycle; 3: the fcn warm-starts after
 #: mission 1 with 8 epochs, channels-last kernels, knn search approximate from
-#: 100k pool vectors); part of every config hash.
-RESULTS_VERSION = 3
+#: 100k pool vectors; 4: the fcn weighs classes by the square root of their
+#: inverse frequency and keeps rare classes out of its validation split);
+#: part of every config hash.
+RESULTS_VERSION = 4
 
 #: The plugin of each section when the config names none.
 DEFAULT_PLUGINS = {"world": "synthetic", "segmenter": "fcn", "novelty": "knn", "planner": "ipp"}

@@ -181,7 +181,16 @@ def test_a_single_small_cell_trains():
 
 def test_early_stopping_keeps_the_best_weights():
     images, labels = random_pool(10, 32, 3)  # noise labels: validation loss soon rises
-    seg = FCNSegmenter(width=0.0625, epochs=12, batch_size=2, val_fraction=0.3, patience=2, lr=1e-2)
+    # Unweighted, so that the validation loss is the plain NLL computed below.
+    seg = FCNSegmenter(
+        width=0.0625,
+        epochs=12,
+        batch_size=2,
+        val_fraction=0.3,
+        patience=2,
+        lr=1e-2,
+        class_weights="none",
+    )
     seg.fit(images, labels, n_classes=3, ignore_index=IGNORE, seed=0)
     assert len(seg.val_indices_) == 3
     val_losses = [h["val_loss"] for h in seg.history_]
@@ -202,9 +211,9 @@ def test_split_by_class_trains_on_the_only_cell_of_a_class():
     # out (checked first); by_class keeps it in training and still validates.
     images, labels = random_pool(10, 32, 3, k=2)
     labels[3, :4, :4] = 2
-    random = quick_fit(images, labels, val_fraction=0.3, epochs=1)
+    random = quick_fit(images, labels, val_fraction=0.3, epochs=1, val_split="random")
     assert 3 in random.val_indices_
-    by_class = quick_fit(images, labels, val_fraction=0.3, epochs=1, val_split="by_class")
+    by_class = quick_fit(images, labels, val_fraction=0.3, epochs=1)  # the default
     assert 3 not in by_class.val_indices_ and len(by_class.val_indices_) == 3
 
 

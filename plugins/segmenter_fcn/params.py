@@ -91,15 +91,15 @@ class FCNParams(BaseModel):
     batch_size: int = Field(8, ge=1, description="cells per optimiser step")
     augment: bool = Field(True, description="random flips and 90-degree rotations of each cell")
     class_weights: Literal["none", "inverse_frequency", "sqrt_inverse_frequency"] = Field(
-        "none",
+        "sqrt_inverse_frequency",
         description="cross-entropy class weights from the pool's label counts: none, "
-        "inverse_frequency, or its square root (milder for rare classes)",
+        "inverse_frequency, or its square root (milder; keeps rare classes learnt)",
     )
     val_fraction: float = Field(
         0.1, ge=0, lt=1, description="share of the pool held out for early stopping (0: none)"
     )
     val_split: Literal["random", "by_class"] = Field(
-        "random",
+        "by_class",
         description="how validation cells are drawn: random, or by_class (no class loses "
         "more than twice val_fraction of its pool pixels, so a rare class always trains)",
     )

@@ -16,14 +16,17 @@ Data handling, in order:
   ``(N, h, w, D)`` with ``h = ceil(H / stride)``: the cells of the feature
   grid that see at least one real (non-padding) pixel.
 
-Training: cross-entropy with ``ignore_index`` and optional inverse-frequency
-class weights; a random dihedral symmetry per cell as augmentation; Adam or
-SGD; at most ``epochs`` passes (``warm_start_epochs`` when a fit continues from
-the last one's weights, the default from the second fit on) and ``max_steps``
-steps. With ``val_fraction >
-0`` a random share of the pool is held out, training stops after ``patience``
-epochs without a lower validation loss, and the weights of the best epoch are
-kept. Every random draw (initialisation, split, shuffling, augmentation,
+Training: cross-entropy with ``ignore_index`` and class weights, by default
+the square root of each class's inverse frequency in the pool (a class with
+1 % of the pixels would otherwise vanish when a mission adds many cells of
+common ones; docs/results.md, "Stability"); a random dihedral symmetry per
+cell as augmentation; Adam or SGD; at most ``epochs`` passes
+(``warm_start_epochs`` when a fit continues from the last one's weights, the
+default from the second fit on) and ``max_steps`` steps. With ``val_fraction
+> 0`` a share of the pool is held out, by default so that no class loses more
+than twice that share of its pixels (``val_split: by_class``: a class in one
+cell always trains); training stops after ``patience`` epochs without a lower
+validation loss, and the weights of the best epoch are kept. Every random draw (initialisation, split, shuffling, augmentation,
 dropout) comes from one ``torch.Generator`` seeded with ``fit``'s ``seed``.
 
 Pretrained encoder (``pretrained``): a torchvision VGG-16 or VGG-16-BN state
