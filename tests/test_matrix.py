@@ -347,7 +347,7 @@ EXAMPLE_COUNTS = {
     "dubai-diagnosis": 18,
     "dubai-memory": 51,
     "dubai-memory-core": 33,
-    "dubai-pretrain": 24,
+    "dubai-pretrain": 27,
     "calibration": 15,
     "memory": 85,
     "paper": 15,
@@ -355,6 +355,7 @@ EXAMPLE_COUNTS = {
     "pretrain": 35,
     "stability": 30,
     "stability-hard": 10,
+    "stability-random": 10,
 }
 EXAMPLE_OUTPUTS = {"ablation-3seeds": "runs/ablation", "paper-3seeds": "runs/paper"}
 
@@ -373,7 +374,17 @@ def test_example_matrices_expand(name, count):
 
 # The Dubai matrices need the assembled tiles (examples/dubai/), which tests do not have.
 @pytest.mark.parametrize(
-    "name", ["paper", "ablation", "memory", "budget", "pretrain", "stability", "stability-hard"]
+    "name",
+    [
+        "paper",
+        "ablation",
+        "memory",
+        "budget",
+        "pretrain",
+        "stability",
+        "stability-hard",
+        "stability-random",
+    ],
 )
 def test_example_matrices_validate_with_the_built_in_plugins(name):
     from novelmap.registry import get_registry

@@ -6,7 +6,7 @@
 # random field (is the novelty signal worth more than chance?) and the small
 # lawnmower, from spread starts; 5 missions of 60 moves, 3 seeds.
 #
-# Arms (x 3 seeds = 24 runs; the stability fix not with the random field):
+# Arms (x 3 seeds = 27 runs):
 #   training          segmenter.params
 #   before            {class_weights: none, val_split: random}   (the default before RESULTS_VERSION 4)
 #   frozen            contrastive pretraining on tile 3, freeze: encoder, trained as before
@@ -35,7 +35,6 @@ axes:
   seed: [0, 1, 2]
 exclude:
   - {planner.name: small_lawnmower, novelty.name: random}
-  - {novelty.name: random, segmenter.params: {}}
 include:
   - {novelty.name: random, seed: 1, novelty.params.seed: 1}
   - {novelty.name: random, seed: 2, novelty.params.seed: 2}
