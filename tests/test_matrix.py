@@ -352,7 +352,7 @@ EXAMPLE_COUNTS = {
     "memory": 85,
     "paper": 15,
     "paper-3seeds": 9,
-    "pretrain": 35,
+    "pretrain": 40,
     "stability": 30,
     "stability-hard": 10,
     "stability-random": 10,

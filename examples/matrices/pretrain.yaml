@@ -3,15 +3,18 @@
 # epoch), frozen or fine-tuned, against today's from-scratch default? The
 # paper's three planners, 5 missions of 60 moves, 5 seeds, 1 torch thread.
 #
-# Arms (x 5 seeds = 35 runs):
+# Arms (x 5 seeds = 40 runs):
 #   encoder      segmenter.params
 #   scratch      {}                                                  (the default)
 #   frozen       contrastive pretraining, freeze: encoder
 #   fine-tuned   contrastive pretraining, every layer trained        (ipp only)
-# The lawnmowers' fine-tuned arm was left out to fit the session's 2 cores.
-# Every arm trains as the default did before RESULTS_VERSION 4 (unweighted
-# classes, random validation split), the training it ran with on RESULTS_VERSION
-# 3; its scratch arm was the memory matrix's spread-start kNN runs.
+#   fine-tuned, with the training of RESULTS_VERSION 4               (ipp only)
+# The lawnmowers' fine-tuned arms were left out to fit the session's 2 cores.
+# The first three arms train as the default did before RESULTS_VERSION 4
+# (unweighted classes, random validation split), the training they ran with on
+# RESULTS_VERSION 3; the scratch arm was the memory matrix's spread-start kNN
+# runs. The fourth trains as the default does now (square-root class weights,
+# class-aware split; spelt out when it ran on RESULTS_VERSION 3).
 #
 #   novelmap matrix examples/matrices/pretrain.yaml --dry-run
 #   novelmap matrix examples/matrices/pretrain.yaml --workers 2 --resume
@@ -30,8 +33,10 @@ axes:
     - {class_weights: none, val_split: random}
     - {pretrain_objective: contrastive, freeze: encoder, class_weights: none, val_split: random}
     - {pretrain_objective: contrastive, class_weights: none, val_split: random}
+    - {pretrain_objective: contrastive}
   seed: [0, 1, 2, 3, 4]
 exclude:
   - {planner.name: [small_lawnmower, big_lawnmower],
      segmenter.params: {pretrain_objective: contrastive, class_weights: none, val_split: random}}
+  - {planner.name: [small_lawnmower, big_lawnmower], segmenter.params: {pretrain_objective: contrastive}}
 output: runs/pretrain
