@@ -73,7 +73,11 @@ def test_the_cache_is_hit_for_the_same_key_and_missed_otherwise(tmp_path):
     other = _segmenter(tmp_path, "contrastive", pretrain_temperature=0.5)
     other.pretrain(images, seed=0)
     assert other.pretrain_info_["cached"] is False
-    assert len(list((tmp_path / "cache").iterdir())) == 4
+    # Another thread count is another computation: not served 1-thread weights.
+    other = _segmenter(tmp_path, "contrastive", threads=2)
+    other.pretrain(images, seed=0)
+    assert other.pretrain_info_["cached"] is False
+    assert len(list((tmp_path / "cache").iterdir())) == 5
 
 
 def test_a_damaged_cache_file_is_recomputed(tmp_path):

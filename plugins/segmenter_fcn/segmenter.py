@@ -214,7 +214,8 @@ class FCNSegmenter(Configurable, Segmenter):
         bands = int(images.shape[3])
         path = None
         if self.pretrain_cache_dir is not None:
-            key = cache_key(images, params, arch, seed, device.type)
+            threads = self.threads or torch.get_num_threads()  # what torch_runtime trains with
+            key = cache_key(images, params, arch, seed, device.type, threads)
             path = cache_path(self.pretrain_cache_dir, key)
         payload = read_cached(path) if path is not None else None
         expected = {

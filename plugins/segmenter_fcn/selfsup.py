@@ -22,8 +22,10 @@ Every random draw (initialisation, batches, views, masks) comes from one
 Cache: the result is one ``torch.save`` file per key in ``pretrain_cache_dir``
 (``<sha256>.pt``, written to a temporary file there and renamed), read back
 with ``weights_only=True``; the key hashes the images' bytes and shape, the
-objective's parameters, the network's shape, the seed and the device type. A
-file that does not read back as one is treated as a miss and rewritten.
+objective's parameters, the network's shape, the seed, the device type and the
+torch thread count (sums reduce in another order on another count, so weights
+computed on 2 threads must not serve a 1-thread run). A file that does not
+read back as one is treated as a miss and rewritten.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ from novelmap_segmenter_fcn.network import LAYER_STRIDES, FCN8s
 from novelmap_segmenter_fcn.training import apply_symmetry, draw_symmetries, to_device
 
 CACHE_FORMAT = "novelmap.segmenter.fcn.pretrain"
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 #: The layer both objectives read; the deepest convolution before pool5.
 FEATURE_LAYER = "conv5_3"
 #: Parameters of ``FCNParams`` that change what pretraining learns (the cache key).
@@ -205,8 +207,11 @@ def pretrain_encoder(
 
 
 # -- the cache --------------------------------------------------------------------
-def cache_key(images: np.ndarray, params: dict, architecture: dict, seed: int, device: str) -> str:
-    """sha256 over the images (bytes and shape) and everything that changes the result."""
+def cache_key(
+    images: np.ndarray, params: dict, architecture: dict, seed: int, device: str, threads: int
+) -> str:
+    """sha256 over the images (bytes and shape) and everything that changes the result,
+    the torch thread count included (sums reduce in another order on another count)."""
     h = hashlib.sha256()
     arr = np.ascontiguousarray(images, dtype=np.float32)
     h.update(json.dumps(list(arr.shape)).encode())
@@ -218,6 +223,7 @@ def cache_key(images: np.ndarray, params: dict, architecture: dict, seed: int, d
         "architecture": architecture,
         "seed": int(seed),
         "device": device,
+        "threads": int(threads),
         "torch": torch.__version__,
     }
     h.update(json.dumps(meta, sort_keys=True).encode())
