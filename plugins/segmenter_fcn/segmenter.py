@@ -26,8 +26,9 @@ default from the second fit on) and ``max_steps`` steps. With ``val_fraction
 > 0`` a share of the pool is held out, by default so that no class loses more
 than twice that share of its pixels (``val_split: by_class``: a class in one
 cell always trains); training stops after ``patience`` epochs without a lower
-validation loss, and the weights of the best epoch are kept. Every random draw (initialisation, split, shuffling, augmentation,
-dropout) comes from one ``torch.Generator`` seeded with ``fit``'s ``seed``.
+validation loss, and the weights of the best epoch are kept. Every random
+draw (initialisation, split, shuffling, augmentation, dropout) comes from one
+``torch.Generator`` seeded with ``fit``'s ``seed``.
 
 Pretrained encoder (``pretrained``): a torchvision VGG-16 or VGG-16-BN state
 dict, mapped by hand onto the 13 convolutions at every fresh fit (rules in
