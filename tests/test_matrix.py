@@ -348,6 +348,7 @@ EXAMPLE_COUNTS = {
     "dubai-memory": 51,
     "dubai-memory-core": 33,
     "dubai-pretrain": 27,
+    "dubai-control": 10,
     "calibration": 15,
     "memory": 85,
     "paper": 15,
