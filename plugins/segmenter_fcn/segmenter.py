@@ -99,6 +99,7 @@ from novelmap_segmenter_fcn.selfsup import (
     write_cached,
 )
 from novelmap_segmenter_fcn.training import (
+    CLASS_WEIGHT_POWERS,
     apply_symmetry,
     augment_batch,
     band_statistics,
@@ -341,7 +342,7 @@ class FCNSegmenter(Configurable, Segmenter):
             self.ignore_index_ = ignore_index
             weights = None
             if self.class_weights != "none":
-                power = 0.5 if self.class_weights == "sqrt_inverse_frequency" else 1.0
+                power = CLASS_WEIGHT_POWERS[self.class_weights]
                 weights = torch.from_numpy(
                     inverse_frequency_weights(labels, n_classes, ignore_index, power)
                 ).to(device)

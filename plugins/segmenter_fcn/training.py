@@ -155,6 +155,10 @@ def augment_batch(
     return torch.stack(xs), torch.stack(ys)
 
 
+#: ``class_weights`` values and the power of the inverse frequency each applies.
+CLASS_WEIGHT_POWERS = {"inverse_frequency": 1.0, "sqrt_inverse_frequency": 0.5}
+
+
 def inverse_frequency_weights(
     labels: np.ndarray, n_classes: int, ignore_index: int, power: float = 1.0
 ) -> np.ndarray:
@@ -179,12 +183,12 @@ def inverse_frequency_weights(
 
 def cell_class_pixels(labels: np.ndarray, n_classes: int, ignore_index: int) -> np.ndarray:
     """``(N, n_classes)`` pixel counts of each class in each cell of ``labels`` ``(N, H, W)``."""
-    flat = labels.reshape(len(labels), -1).astype(np.int64)
+    n = len(labels)
+    flat = labels.reshape(n, -1).astype(np.int64)
     valid = flat != ignore_index
-    rows = np.broadcast_to(np.arange(len(labels))[:, None], flat.shape)[valid]
-    counts = np.zeros((len(labels), n_classes), dtype=np.int64)
-    np.add.at(counts, (rows, flat[valid]), 1)
-    return counts
+    cell = np.broadcast_to(np.arange(n)[:, None], flat.shape)[valid]
+    codes = cell * n_classes + flat[valid]  # one bincount over (cell, class) pairs
+    return np.bincount(codes, minlength=n * n_classes).reshape(n, n_classes)
 
 
 def split_validation(
