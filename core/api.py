@@ -1,6 +1,6 @@
 """The plugin API: the one module a novelmap plugin imports novelmap from.
 
-A plugin (a world, segmenter, novelty estimator or planner, built in or from
+A plugin (a world, segmenter, novelty estimator, planner or acquisition rule, built in or from
 its own distribution) imports from novelmap only ``novelmap.api``, and in its
 tests also ``novelmap.testing`` (the conformance kit). The built-in plugins
 under ``plugins/`` and the example plugins under ``examples/`` are held to
@@ -25,11 +25,15 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from novelmap.annotation import spread_along_path
 from novelmap.errors import UserError
 from novelmap.grid import Grid, manhattan, nearest_unvisited, straight_path
 from novelmap.hookspecs import hookimpl
 from novelmap.interfaces import (
     DIRECTIONS,
+    AcquisitionRule,
+    AcquisitionTags,
+    Candidates,
     Cell,
     EpochCallback,
     LabelledPool,
@@ -118,6 +122,10 @@ __all__ = [
     "Cell",
     "DIRECTIONS",
     "MissionRecord",
+    "AcquisitionRule",
+    "AcquisitionTags",
+    "Candidates",
+    "spread_along_path",
     # grid geometry, for planners
     "Grid",
     "manhattan",

@@ -55,7 +55,17 @@ from novelmap.yaml_loading import YamlProblem, cut, load_yaml, show
 RESULTS_VERSION = 4
 
 #: The plugin of each section when the config names none.
-DEFAULT_PLUGINS = {"world": "synthetic", "segmenter": "fcn", "novelty": "knn", "planner": "ipp"}
+DEFAULT_PLUGINS = {
+    "world": "synthetic",
+    "segmenter": "fcn",
+    "novelty": "knn",
+    "planner": "ipp",
+    "acquisition": "novelty_diversity",
+}
+#: Sections added after RESULTS_VERSION 4 that the config hash leaves out while
+#: they name their default plugin with default params, so that every run
+#: directory written before the section existed keeps its hash.
+HASH_OMITS_DEFAULT = ("acquisition",)
 #: Each plugin section of a pipeline config and the kind of plugin it names.
 SECTION_KINDS = {kind: kind for kind in KINDS}
 #: A config file is a few kB; a larger file is refused before it is parsed.
@@ -120,9 +130,14 @@ class MissionsConfig(_Strict):
         None,
         ge=1,
         le=100_000,
-        description="annotate at most this many of a mission's new cells, 1 to 100000: the "
-        "most novel under a spatial diversity penalty (mission 1: spread along the path); "
-        "default: all",
+        description="annotate at most this many of a mission's candidate cells, 1 to 100000, "
+        "chosen by the acquisition rule (the `acquisition` section); default: all",
+    )
+    candidates: Literal["flown", "survey"] = Field(
+        "flown",
+        description="cells annotation chooses from: 'flown' (the mission's new cells) or "
+        "'survey' (every unlabelled survey cell, flown or not: pool-based references "
+        "such as random_pool and, without a budget, the ceiling)",
     )
 
     @field_validator("start", mode="before")
@@ -223,6 +238,9 @@ class PipelineConfig(_Strict):
     )
     novelty: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["novelty"]))
     planner: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["planner"]))
+    acquisition: PluginRef = Field(
+        default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["acquisition"])
+    )
     missions: MissionsConfig = Field(default_factory=MissionsConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
@@ -254,6 +272,10 @@ class PipelineConfig(_Strict):
         for section in SECTION_KINDS:
             ref: PluginRef = getattr(self, section)
             params = ref.params if ref._set_params is None else ref._set_params
+            default = ref.name == DEFAULT_PLUGINS[section] and not params
+            if section in HASH_OMITS_DEFAULT and default:
+                data.pop(section, None)
+                continue
             data[section] = {"name": ref.name, "params": params}
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:10]

@@ -90,6 +90,12 @@ def novelmap_register_planners(register) -> None:
 
 
 @hookspec
+def novelmap_register_acquisition(register) -> None:
+    """Register acquisition rules (``novelmap.interfaces.AcquisitionRule``): which of a
+    mission's candidate cells are annotated under ``missions.annotation_budget``."""
+
+
+@hookspec
 def novelmap_mission_finished(record: MissionRecord) -> None:
     """Called after each mission with its metrics record (for loggers and live
     dashboards): a ``novelmap.records.MissionRecord``, typed fields and a

@@ -1,4 +1,4 @@
-"""The four interfaces every plugin implements, and the small values they exchange.
+"""The five interfaces every plugin implements, and the small values they exchange.
 
 Conventions (see ``docs/architecture.md``):
 
@@ -462,6 +462,85 @@ class Planner(ABC):
 
 
 @dataclass(frozen=True)
+class AcquisitionTags:
+    """What an acquisition rule reads, in one place (scikit-learn's estimator tags).
+
+    The mission loop reads the tags, never the rule's other attributes.
+    """
+
+    #: The rule ranks cells by the trained segmenter (its probabilities or
+    #: features). Before the first model (mission 1) the loop does not call such
+    #: a rule: it spreads the budget evenly along the candidates instead.
+    needs_model: bool = False
+    #: ``"control"`` for a rule blind to every signal (random selection), so that
+    #: summaries can tell rule from chance; else ``None``.
+    role: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """The cells an acquisition rule chooses among, and what may be known of them.
+
+    ``cells`` are distinct, in the order the drone first flew them (or, when a
+    mission's candidates are the whole survey, in row-major order).
+    ``novelty`` is each cell's novelty in threshold units of the mission that
+    observed it (``(D - alpha) / (beta - alpha)``, NaN where no finite
+    reading was made this mission), or ``None`` when the mission flew without
+    a model. ``segmenter`` is the model trained on ``pool_cells``, ``None``
+    before the first training. The candidates' labels are not here: they are
+    what annotation will reveal.
+    """
+
+    cells: tuple[Cell, ...]
+    novelty: np.ndarray | None
+    pool_cells: tuple[Cell, ...]
+    segmenter: Segmenter | None
+    n_classes: int
+    ignore_index: int
+    grid_shape: tuple[int, int]
+    mission: int
+    #: ``read_images(cells)``: the images ``(N, H, W, C)`` of any survey cells.
+    read_images: Callable[[Sequence[Cell]], np.ndarray]
+    #: ``read_pool_labels()``: the labels ``(N, H, W)`` of ``pool_cells``.
+    read_pool_labels: Callable[[], np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+    def images(self) -> np.ndarray:
+        """The candidates' images ``(N, H, W, C)``, read on demand."""
+        return self.read_images(self.cells)
+
+    def pool_images(self) -> np.ndarray:
+        """The labelled pool's images, in the order of ``pool_cells``."""
+        return self.read_images(self.pool_cells)
+
+    def pool_labels(self) -> np.ndarray:
+        """The labelled pool's labels ``(N, H, W)``, in the order of ``pool_cells``."""
+        return self.read_pool_labels()
+
+
+class AcquisitionRule(ABC):
+    """Decides which candidate cells are annotated when the budget allows only some.
+
+    ``select`` is called once per mission, only when there are more candidates
+    than ``budget`` (so ``1 <= budget < len(candidates)``), and returns the
+    indices into ``candidates.cells`` of exactly ``budget`` distinct cells. The
+    loop annotates them in flown order, whatever order they come in. Every
+    random choice draws from ``rng``. The loop checks the answer and raises if
+    a rule breaks a rule.
+    """
+
+    tags: AcquisitionTags = AcquisitionTags()
+
+    @abstractmethod
+    def select(
+        self, candidates: Candidates, budget: int, *, rng: np.random.Generator
+    ) -> Sequence[int]:
+        """Indices of the ``budget`` candidates to annotate."""
+
+
+@dataclass(frozen=True)
 class PluginKind:
     """One kind of plugin: the one place that names it (registry, config, CLI use this)."""
 
@@ -478,5 +557,6 @@ PLUGIN_KINDS: tuple[PluginKind, ...] = (
     PluginKind("segmenter", Segmenter, "novelmap_register_segmenters"),
     PluginKind("novelty", NoveltyEstimator, "novelmap_register_novelty"),
     PluginKind("planner", Planner, "novelmap_register_planners"),
+    PluginKind("acquisition", AcquisitionRule, "novelmap_register_acquisition"),
 )
 KINDS: tuple[str, ...] = tuple(k.name for k in PLUGIN_KINDS)

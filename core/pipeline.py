@@ -42,6 +42,7 @@ from novelmap.geo_output import survey_affine, survey_crs, write_mission_geodata
 from novelmap.grid import Grid
 from novelmap.heatmap import cell_novelty, heatmap_gradient
 from novelmap.interfaces import (
+    Candidates,
     Cell,
     LabelledPool,
     MapData,
@@ -207,6 +208,7 @@ class MissionLoop:
             self.estimator.prepare(self.grid.shape)
         self.planner = self._build(registry, "planner", config.planner)
         self.bootstrap = self._build(registry, "planner", None, config.missions.bootstrap_planner)
+        self.acquisition = self._build(registry, "acquisition", config.acquisition)
         self.pool_cells: list[Cell] = []
         self.thresholds: tuple[float, float] | None = None
         self.cell_novelty: np.ndarray | None = None
@@ -387,38 +389,68 @@ class MissionLoop:
     def new_cells(
         self,
         path: list[Cell],
-        plan: MissionPlan | None = None,
+        plan: MissionPlan,
         observed: set[Cell] | None = None,
     ) -> list[Cell]:
-        """The cells of a flown path to annotate: not on the return leg unless
-        ``missions.collect_return_path``, not already in the pool, each once, in
-        flown order; only those in ``observed`` where given (the service: cells
-        whose image arrived).
+        """The cells to annotate after flying ``path``: the candidates, or under
+        ``missions.annotation_budget`` those the acquisition rule picks
+        (``novelmap.annotation``), in candidates' order.
 
-        Under ``missions.annotation_budget`` K of them
-        (``annotation.select_for_annotation``): ranked by the novelty the drone
-        observed there in ``plan``'s mission (the memory), or spread along the
-        path when that mission had no model (or no ``plan`` is given).
+        The candidates (``missions.candidates``) are the flown cells (not on the
+        return leg unless ``missions.collect_return_path``, not already in the
+        pool, each once, in flown order; only those in ``observed`` where given:
+        the service's cells whose image arrived), or every survey cell not in
+        the pool, row by row, whatever was flown.
         """
         cfg = self.config.missions
-        flown = path if cfg.collect_return_path else path[: return_leg_start(path) + 1]
         known = set(self.pool_cells)
-        new = [
-            c
-            for c in dict.fromkeys(flown)
-            if c not in known and (observed is None or c in observed)
-        ]
+        if cfg.candidates == "survey":
+            new = [c for c in self.grid.cells() if c not in known]
+        else:
+            flown = path if cfg.collect_return_path else path[: return_leg_start(path) + 1]
+            new = [
+                c
+                for c in dict.fromkeys(flown)
+                if c not in known and (observed is None or c in observed)
+            ]
         budget = cfg.annotation_budget
         if budget is None or len(new) <= budget:
             return new
+        candidates = self.candidates(new, plan)
+        label = self.label(self.acquisition)
+        rng = derive_rng(self.config.seed, candidates.mission, "acquisition")
+        with guard(label, "select()"):
+            return select_for_annotation(self.acquisition, candidates, budget, rng, label)
+
+    def candidates(self, cells: list[Cell], plan: MissionPlan) -> Candidates:
+        """What the acquisition rule sees of ``cells``: the novelty the drone observed
+        there in ``plan``'s mission (the memory; None if that mission had no model),
+        the pool, and the segmenter once one is trained."""
+        survey, grid, world = self.world.survey, self.grid, self.world
         novelty = None
-        if plan is not None and plan.scored:
-            mission, memory = plan.spec.mission, self.memory
-            novelty = [
-                float(memory.novelty[c]) if memory.mission[c] == mission else float("nan")
-                for c in new
-            ]
-        return select_for_annotation(new, budget, novelty)
+        mission = plan.spec.mission
+        if plan.scored:
+            memory = self.memory
+            novelty = np.array(
+                [memory.novelty[c] if memory.mission[c] == mission else np.nan for c in cells],
+                dtype=np.float64,
+            )
+            novelty.flags.writeable = False
+        pool_cells = tuple(self.pool_cells)
+        return Candidates(
+            cells=tuple(Cell(int(r), int(c)) for r, c in cells),
+            novelty=novelty,
+            pool_cells=pool_cells,
+            segmenter=self.segmenter if self.thresholds is not None else None,
+            n_classes=world.n_classes,
+            ignore_index=world.ignore_index,
+            grid_shape=grid.shape,
+            mission=mission,
+            read_images=lambda which: grid.stack_images(survey, list(which)),
+            read_pool_labels=lambda: grid.stack_labels(
+                survey, list(pool_cells), world.ignore_index
+            ),
+        )
 
     def needs_novelty_map(self) -> bool:
         """Whether anything reads the survey's novelty map: the saved maps, a planner
@@ -803,6 +835,7 @@ def _run_locked(
                 roles = {
                     "planner": getattr(loop.planner, "role", None),
                     "novelty": getattr(loop.estimator, "role", None),
+                    "acquisition": loop.acquisition.tags.role,
                 }
                 store.begin(
                     cfg.to_dict(),

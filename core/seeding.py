@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-PURPOSES = {"planner": 1, "segmenter": 2, "novelty": 3, "world": 4, "bootstrap": 5}
+PURPOSES = {
+    "planner": 1,
+    "segmenter": 2,
+    "novelty": 3,
+    "world": 4,
+    "bootstrap": 5,
+    "acquisition": 6,
+}
 
 
 def derive_seed(seed: int, mission: int, purpose: str) -> int:

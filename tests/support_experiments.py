@@ -81,6 +81,11 @@ class _ToyPlugins:
         for name in ("ipp", "small_lawnmower", "big_lawnmower", "oracle"):
             register(name, dict, params=AnyParams, description="not built in these tests")
 
+    @novelmap.hookimpl
+    def novelmap_register_acquisition(self, register):
+        for name in ("novelty_diversity", "random"):
+            register(name, dict, params=AnyParams, description="not built in these tests")
+
 
 def toy_registry() -> Registry:
     pm = pluggy.PluginManager(hookspecs.PROJECT)

@@ -1,23 +1,51 @@
-"""Which new cells a mission annotates under a budget: hand-worked cases of the rule."""
+"""Which new cells a mission annotates under a budget: hand-worked cases of the default
+acquisition rule (``novelty_diversity``) through the loop's selection, and of the loop's
+own part (``novelmap.annotation``): no budget, spreading without a model, checking answers."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from novelmap.annotation import (
+from novelmap import annotation
+from novelmap.annotation import check_selection, spread_along_path
+from novelmap.errors import PluginError
+from novelmap.grid import manhattan
+from novelmap.interfaces import AcquisitionRule, AcquisitionTags, Candidates, Cell
+from novelmap_acquisition.novelty_diversity import (
+    NoveltyDiversity,
     novel_and_diverse,
     redundancy,
-    select_for_annotation,
-    spread_along_path,
 )
-from novelmap.grid import manhattan
-from novelmap.interfaces import Cell
 
 ROW = [Cell(0, c) for c in range(5)]
+
+
+def _candidates(cells, novelty=None, model=None) -> Candidates:
+    return Candidates(
+        cells=tuple(cells),
+        novelty=None if novelty is None else np.asarray(novelty, dtype=np.float64),
+        pool_cells=(),
+        segmenter=model,
+        n_classes=2,
+        ignore_index=255,
+        grid_shape=(16, 16),
+        mission=2,
+        read_images=lambda which: np.zeros((len(which), 8, 8, 3), np.float32),
+        read_pool_labels=lambda: np.zeros((0, 8, 8), np.int64),
+    )
+
+
+def select_for_annotation(cells, budget, novelty=None, *, weight=1.0, radius=2):
+    """The loop's selection with the default rule, as the pipeline calls it."""
+    rule = NoveltyDiversity(weight=weight, radius=radius)
+    return annotation.select_for_annotation(
+        rule, _candidates(cells, novelty), budget, np.random.default_rng(0), "rule"
+    )
 
 
 def test_no_budget_or_a_large_one_annotates_every_new_cell():
@@ -27,7 +55,7 @@ def test_no_budget_or_a_large_one_annotates_every_new_cell():
 
 
 def test_redundancy_falls_with_the_distance():
-    assert [redundancy(d) for d in (1, 2, 3, 4)] == [1.0, 0.5, 0.0, 0.0]
+    assert [redundancy(d, 2) for d in (1, 2, 3, 4)] == [1.0, 0.5, 0.0, 0.0]
     assert [redundancy(d, radius=1) for d in (1, 2)] == [1.0, 0.0]
     assert redundancy(1, radius=0) == 0.0
 
@@ -104,6 +132,52 @@ def test_the_lazy_greedy_picks_what_a_full_scan_picks(n, budget, seed, weight, r
     cells = [Cell(int(i) // 8, int(i) % 8) for i in flat]
     z = rng.choice([-1.0, 0.0, 0.5, 1.0, 2.0, math.nan], size=n).tolist()  # many ties
     budget = min(budget, n)
-    got = novel_and_diverse(cells, budget, z, weight=weight, radius=radius)
+    got = [cells[i] for i in novel_and_diverse(cells, budget, z, weight=weight, radius=radius)]
     assert got == _greedy_by_scan(cells, budget, z, weight, radius)
     assert len(got) == budget == len(set(got))
+
+
+class _Fixed(AcquisitionRule):
+    """Answers what it is told to; counts its calls."""
+
+    def __init__(self, answer, needs_model=False):
+        self.answer, self.calls = answer, 0
+        self.tags = AcquisitionTags(needs_model=needs_model)
+
+    def select(self, candidates, budget, *, rng):
+        self.calls += 1
+        return self.answer
+
+
+def test_a_rule_that_needs_a_model_is_not_asked_before_one_exists():
+    ten = [Cell(0, c) for c in range(10)]
+    rule = _Fixed([0, 1], needs_model=True)
+    rng = np.random.default_rng(0)
+    got = annotation.select_for_annotation(rule, _candidates(ten), 2, rng, "rule")
+    assert got == spread_along_path(ten, 2) and rule.calls == 0
+    got = annotation.select_for_annotation(rule, _candidates(ten, model=object()), 2, rng, "r")
+    assert got == [Cell(0, 0), Cell(0, 1)] and rule.calls == 1
+
+
+def test_the_rules_answer_comes_back_in_candidates_order():
+    rule = _Fixed([4, 0, 2])
+    got = annotation.select_for_annotation(rule, _candidates(ROW), 3, None, "rule")
+    assert got == [Cell(0, 0), Cell(0, 2), Cell(0, 4)]
+
+
+@pytest.mark.parametrize(
+    ("answer", "words"),
+    [
+        ([0, 1], "returned 2 indices (2 distinct); expected exactly 3 distinct ones"),
+        ([0, 0, 1], "returned 3 indices (2 distinct)"),
+        ([0, 1, 5], "returned index 5, outside the 5 candidates"),
+        ([0, 1, -1], "returned index -1, outside the 5 candidates"),
+        ([0.0, 1.0, 2.0], "expected 3 integer indices into the 5 candidates"),
+        ("abc", "expected 3 integer indices into the 5 candidates"),
+        (None, "expected 3 integer indices into the 5 candidates"),
+    ],
+)
+def test_a_wrong_answer_is_the_rules_error(answer, words):
+    with pytest.raises(PluginError, match="rule 'x'") as info:
+        check_selection(answer, 5, 3, "rule 'x'")
+    assert words in str(info.value)

@@ -70,6 +70,7 @@ NOVELTY_PARAMS = {
     "mc_dropout": {"samples": 8},
 }
 NOVELTY_SKIP = {"random": {"novel_image_scores_higher": "the random control is blind to images"}}
+ACQUISITION_PARAMS = {"bald": {"samples": 2}}
 SEGMENTER_PARAMS = {
     "fcn": {"width": 0.0625, "epochs": 1, "batch_size": 2, "val_fraction": 0.0, "augment": False}
 }
@@ -96,6 +97,9 @@ BUILTINS = [
         "novelty", params=NOVELTY_PARAMS, skip=NOVELTY_SKIP, distribution=BUILTIN_DISTRIBUTION
     ),
     *registered_plugins("planner", distribution=BUILTIN_DISTRIBUTION),
+    *registered_plugins(
+        "acquisition", params=ACQUISITION_PARAMS, distribution=BUILTIN_DISTRIBUTION
+    ),
     # The kit's own stand-in segmenter is held to the same checks.
     PluginUnderTest("segmenter", "ToySegmenter", ToySegmenter),
     # The example third-party plugin, by class (it is not installed here).
@@ -114,6 +118,16 @@ def test_every_builtin_plugin_is_checked():
         "segmenter": {"fcn"},
         "novelty": {"knn", "flow", "softmax", "random", "mc_dropout"},
         "planner": {"ipp", "big_lawnmower", "small_lawnmower", "random_walk", "oracle"},
+        "acquisition": {
+            "novelty_diversity",
+            "random",
+            "entropy",
+            "margin",
+            "bald",
+            "coreset",
+            "class_balance",
+            "badge",
+        },
     }
     registry = get_registry()
     for kind, names in expected.items():

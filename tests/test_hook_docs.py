@@ -181,12 +181,14 @@ def test_every_hook_has_a_working_example_implementation(doc_registry):
     for name in HOOKS:
         assert getattr(doc_registry.pm.hook, name).get_hookimpls(), f"no example implements {name}"
     assert {
-        kind: doc_registry.names(kind) for kind in ("world", "segmenter", "novelty", "planner")
+        kind: doc_registry.names(kind)
+        for kind in ("world", "segmenter", "novelty", "planner", "acquisition")
     } == {
         "world": ["checkerboard"],
         "segmenter": ["mean_colour"],
         "novelty": ["mean_distance"],
         "planner": ["gradient_climber"],
+        "acquisition": ["least_confident"],
     }
 
 
@@ -226,11 +228,13 @@ def test_the_reference_examples_run_a_pipeline_together(doc_registry, tmp_path, 
         "segmenter": {"name": "mean_colour", "params": {"patch": 8}},
         "novelty": {"name": "mean_distance"},
         "planner": {"name": "gradient_climber"},
+        "acquisition": {"name": "least_confident"},
         "missions": {
             "count": 2,
             "energy": 6,
             "cell_size": 32,
             "bootstrap_planner": "gradient_climber",
+            "annotation_budget": 2,
         },
     }
     with (
@@ -239,6 +243,8 @@ def test_the_reference_examples_run_a_pipeline_together(doc_registry, tmp_path, 
     ):
         result = run_pipeline(config, out=tmp_path / "run", registry=doc_registry)
     assert [r["mission"] for r in result.records] == [1, 2]
+    # The budget: 2 of each mission's new cells, mission 2's by the example rule.
+    assert [r["new_images"] for r in result.records] == [2, 2]
     # Cells of 32 px on squares of 32 px: each cell is one class, neighbours alternate,
     # so the first mission sees both classes and the mean colours separate them.
     assert result.records[-1]["miou"] > 0.95

@@ -34,6 +34,7 @@ PLUGINS = [
     "novelmap_novelty_random.plugin",
     "novelmap_novelty_mc_dropout.plugin",
     "novelmap_planners.plugin",
+    "novelmap_acquisition.plugin",
 ]
 
 SCRIPT = """

@@ -146,7 +146,12 @@ def test_frozen_log_prob_matches_zuko(params):
     z = torch.from_numpy(est.whitener_.transform(query))
     with torch.inference_mode():
         fast = est.frozen_.log_prob(z).numpy()
-    np.testing.assert_allclose(fast, zuko_log_prob(est, query), rtol=1e-5, atol=1e-5)
+    # Far out, log-densities reach -4e11: two float32 sums of such terms in another
+    # order (another CPU's kernels) differ by about 1e-5 relative (1.2e-5 seen on an
+    # AMD EPYC), so the bound is 1e-4; in-distribution values agree to 1e-5 absolute.
+    reference = zuko_log_prob(est, query)
+    np.testing.assert_allclose(fast, reference, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(fast[:50], reference[:50], rtol=1e-5, atol=1e-5)
 
 
 def test_novelty_takes_the_frozen_path_and_agrees_with_zuko(gaussian_fit):

@@ -46,7 +46,8 @@ def test_two_missions_leave_a_complete_run_directory(tiny_run):
     assert maps["patch_novelty"].shape == (4 * 8, 4 * 8)  # 4 x 4 cells of 8 x 8 patches
     saved = json.loads((root / "run.json").read_text())
     assert saved["status"] == "complete"
-    assert saved["roles"] == {"planner": None, "novelty": None}  # ipp and knn declare none
+    # ipp, knn and the default acquisition rule declare none
+    assert saved["roles"] == {"planner": None, "novelty": None, "acquisition": None}
 
 
 def test_same_config_and_seed_give_the_same_numbers(tiny_run, tmp_path):

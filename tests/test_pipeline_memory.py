@@ -12,12 +12,13 @@ from support_experiments import TINY_PIPELINE, interrupted_run, without_times
 from support_segmenters import NearestMeanPlugin
 
 from novelmap import hookimpl
-from novelmap.annotation import select_for_annotation, spread_along_path
+from novelmap.annotation import spread_along_path
 from novelmap.interfaces import Cell, MissionMemory, Planner
 from novelmap.pipeline import run_pipeline
 from novelmap.registry import Registry, make_plugin_manager
 from novelmap.serve import prepare
 from novelmap.serve.codec import npy_bytes
+from novelmap_acquisition.novelty_diversity import novel_and_diverse
 
 #: The tiny pipeline (4 x 4 cells of 64 px) with a segmenter without a network, so
 #: that three missions take seconds.
@@ -130,7 +131,8 @@ def test_an_annotation_budget_annotates_the_novel_and_diverse_few(tmp_path):
     new = [Cell(1, 1), Cell(2, 1), Cell(2, 2)]
     z = [memory["novelty"][c] for c in new]
     assert all(memory["mission"][c] == 2 for c in new)
-    assert collected(run, 2) == select_for_annotation(new, 1, z) == [new[int(np.argmax(z))]]
+    picked = [new[i] for i in novel_and_diverse(new, 1, z, weight=1.0, radius=2)]
+    assert collected(run, 2) == picked == [new[int(np.argmax(z))]]
     # Unannotated cells are not in the pool, but what the drone saw there is remembered.
     pool = {Cell(1, 2), *collected(run, 2)}
     assert cells(memory["annotated"]) == pool

@@ -2,8 +2,8 @@
 
 Every plugin kind has a list of named checks (``checks_for(kind)``) that hold
 it to its interface and to the host's rules; ``check_world``,
-``check_segmenter``, ``check_novelty_estimator`` and ``check_planner`` run
-them all and raise ``AssertionError`` naming the check and the plugin at the
+``check_segmenter``, ``check_novelty_estimator``, ``check_planner`` and
+``check_acquisition_rule`` run them all and raise ``AssertionError`` naming the check and the plugin at the
 first failure. In a test suite, ``parametrize_with_checks`` makes each
 ``(plugin, check)`` its own test, and ``registered_plugins(kind)`` lists the
 installed plugins, built-in or third-party, so all go through the same checks::
@@ -21,6 +21,7 @@ planners fly hypothesis-drawn missions with the fake camera of ``flights``.
 
 from novelmap.testing._base import Check, PluginUnderTest, run_check, run_checks
 from novelmap.testing.api import (
+    check_acquisition_rule,
     check_novelty_estimator,
     check_planner,
     check_segmenter,
@@ -35,6 +36,7 @@ __all__ = [
     "Check",
     "PluginUnderTest",
     "ToySegmenter",
+    "check_acquisition_rule",
     "check_novelty_estimator",
     "check_planner",
     "check_segmenter",

@@ -13,16 +13,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from novelmap.errors import PluginError
-from novelmap.interfaces import KINDS, NoveltyEstimator, Planner, Segmenter, WorldSource
+from novelmap.interfaces import KINDS, PLUGIN_KINDS, WorldSource
 from novelmap.plugin_checks import one_line, plugin_label
 
 #: The interface of each kind, to infer the kind of a class or instance.
-INTERFACES: dict[str, type] = {
-    "world": WorldSource,
-    "segmenter": Segmenter,
-    "novelty": NoveltyEstimator,
-    "planner": Planner,
-}
+INTERFACES: dict[str, type] = {kind.name: kind.interface for kind in PLUGIN_KINDS}
 
 
 @dataclass(frozen=True)
@@ -159,7 +154,7 @@ def infer_kind(subject: Any) -> str:
             return kind
     raise TypeError(
         f"cannot tell the kind of {subject!r}: pass a PluginUnderTest, a registry PluginSpec "
-        "or a subclass of one of the four interfaces"
+        "or a subclass of one of the five interfaces"
     )
 
 

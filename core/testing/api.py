@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from novelmap.testing import novelty, planners, segmenters, worlds
+from novelmap.testing import acquisition, novelty, planners, segmenters, worlds
 from novelmap.testing._base import Check, PluginUnderTest, as_plugin, run_checks
 
 CHECKS: dict[str, tuple[Check, ...]] = {
@@ -13,6 +13,7 @@ CHECKS: dict[str, tuple[Check, ...]] = {
     "segmenter": segmenters.CHECKS,
     "novelty": novelty.CHECKS,
     "planner": planners.CHECKS,
+    "acquisition": acquisition.CHECKS,
 }
 
 
@@ -71,6 +72,14 @@ def check_planner(
     """Run every planner check on fresh planners from ``planner_factory`` over
     hypothesis-drawn missions; see :func:`check_world`."""
     return _check("planner", planner_factory, params, skip)
+
+
+def check_acquisition_rule(
+    rule_factory: Any, *, params: Mapping[str, Any] | None = None, skip: Iterable[str] = ()
+) -> list[str]:
+    """Run every acquisition-rule check on fresh rules from ``rule_factory`` over toy
+    candidates, with the kit's ``ToySegmenter`` as the model; see :func:`check_world`."""
+    return _check("acquisition", rule_factory, params, skip)
 
 
 def registered_plugins(
