@@ -357,6 +357,10 @@ EXAMPLE_COUNTS = {
     "stability": 30,
     "stability-hard": 10,
     "stability-random": 10,
+    "labels": 100,
+    "labels-dubai1": 100,
+    "labels-dubai4": 100,
+    "labels-dubai5": 100,
 }
 EXAMPLE_OUTPUTS = {"ablation-3seeds": "runs/ablation", "paper-3seeds": "runs/paper"}
 
@@ -385,6 +389,7 @@ def test_example_matrices_expand(name, count):
         "stability",
         "stability-hard",
         "stability-random",
+        "labels",
     ],
 )
 def test_example_matrices_validate_with_the_built_in_plugins(name):

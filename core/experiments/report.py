@@ -6,7 +6,11 @@ from loading each run's world through the registry. Written into
 ``DIR/report/`` (or ``out``):
 
 * ``miou.png``: mIoU over missions and over labelled images, one line per
-  method with its 95 % confidence band over seeds (the paper's Fig. 4);
+  method with its 95 % confidence band over seeds (the paper's Fig. 4); a
+  ceiling arm (every survey cell labelled, see ``novelmap.experiments.references``)
+  is a dashed horizontal line at its mean final mIoU with its interval as a
+  band, labelled "ceiling", and the random pool and random walk are curves
+  marked as such in the legend;
 * ``maps_mission<N>.png``: per method (its first complete run), after
   mission N: the cells visited in mission N over the map, the predicted map,
   the ground truth and the novelty over the whole site, with mission N's path
@@ -41,6 +45,7 @@ from novelmap.config import EvaluationConfig, MissionsConfig
 from novelmap.errors import UserError
 from novelmap.experiments.matrix import MATRIX_JSON, canonical, is_run_dir
 from novelmap.experiments.path_render import plot_path
+from novelmap.experiments.references import CEILING, RANDOM_POOL, RANDOM_WALK
 from novelmap.experiments.summary import (
     NOT_AVAILABLE,
     Method,
@@ -52,6 +57,8 @@ from novelmap.experiments.summary import (
     group_methods,
     load_runs,
     markdown_tables,
+    mean_interval,
+    method_reference,
     revisited_cells,
     summarize_runs,
 )
@@ -75,6 +82,8 @@ class Series:
     label: str
     runs: list[RunData]
     colour: Any
+    #: The reference arm the method is (``novelmap.experiments.references``), or ``None``.
+    reference: str | None = None
 
 
 def method_colours(n: int) -> list[Any]:
@@ -230,11 +239,48 @@ def _curve(
     return np.array(xs), np.array(mean), np.array(low), np.array(high)
 
 
+#: How the legend names a reference arm drawn as a curve.
+_REFERENCE_NAMES = {RANDOM_POOL: "random pool", RANDOM_WALK: "random walk"}
+
+
+def _legend_label(s: Series, ceilings: int) -> str:
+    n = f"n={len(s.runs)}"
+    if s.reference == CEILING:
+        return f"ceiling ({n})" if ceilings == 1 else f"ceiling: {s.label} ({n})"
+    if s.reference in _REFERENCE_NAMES:
+        return f"{s.label} [{_REFERENCE_NAMES[s.reference]}] ({n})"
+    return f"{s.label} ({n})"
+
+
+def _plot_ceiling(axes, s: Series, label: str) -> None:
+    """The ceiling as a dashed line at its mean final mIoU, its interval as a band."""
+    final = mean_interval([r.records[-1].get("miou") for r in s.runs])
+    if final is None:
+        return
+    for ax in axes:
+        ax.axhline(final.mean, color=s.colour, linestyle="--", linewidth=1.5, label=label)
+        if final.low is not None:
+            low, high = max(final.low, 0.0), min(final.high, 1.0)
+            ax.axhspan(low, high, color=s.colour, alpha=0.12, linewidth=0)
+
+
 def plot_miou(series: Sequence[Series], path: Path) -> Path:
     """mIoU over missions and over labelled images, with 95 % bands (Fig. 4)."""
+    miou_figure(series).savefig(path)
+    return path
+
+
+def miou_figure(series: Sequence[Series]):
+    """The figure :func:`plot_miou` saves."""
     fig = _figure(11.0, 4.4)
     axes = fig.subplots(1, 2)
+    ceilings = sum(1 for s in series if s.reference == CEILING)
     for s in series:
+        if s.reference == CEILING:
+            # One mission of every cell: a level to reach, not a curve (and its x, the
+            # whole survey, would squeeze every other curve to the left).
+            _plot_ceiling(axes, s, _legend_label(s, ceilings))
+            continue
         for ax, x_key in zip(axes, (None, "labelled_images"), strict=True):
             x, mean, low, high = _curve(s.runs, x_key)
             ax.plot(
@@ -243,7 +289,7 @@ def plot_miou(series: Sequence[Series], path: Path) -> Path:
                 marker="o",
                 markersize=4,
                 color=s.colour,
-                label=f"{s.label} (n={len(s.runs)})",
+                label=_legend_label(s, ceilings),
             )
             if len(s.runs) > 1:
                 # mIoU lives in [0, 1]; a t interval of few seeds reaches past it.
@@ -258,9 +304,16 @@ def plot_miou(series: Sequence[Series], path: Path) -> Path:
     axes[0].set_title("mIoU after each mission")
     axes[1].set_title("mIoU against annotation effort")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), frameon=False)
-    fig.savefig(path)
-    return path
+    many = len(labels) > 9  # e.g. every acquisition rule on two planners, and the references
+    fig.legend(
+        handles,
+        labels,
+        loc="outside lower center",
+        ncol=max(1, min(len(labels), 4 if many else 3)),
+        frameon=False,
+        fontsize="small" if many else None,
+    )
+    return fig
 
 
 def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, path: Path) -> Path:
@@ -424,7 +477,10 @@ def _series_of_matrix(
         raise UserError(f"{directory}: no complete run to report on yet")
     summary = summarize_runs(directory, meta, runs, target)
     colours = method_colours(len(methods))
-    series = [Series(m.label, m.runs, c) for m, c in zip(methods, colours, strict=True)]
+    series = [
+        Series(m.label, m.runs, c, method_reference(m.runs))
+        for m, c in zip(methods, colours, strict=True)
+    ]
     return series, meta, summary
 
 
@@ -434,7 +490,7 @@ def _series_of_run(directory: Path) -> list[Series]:
         raise UserError(f"{directory}: the run has no finished mission yet")
     run.check()
     label = f"{run.planner} + {(run.config.get('novelty') or {}).get('name', '?')}"
-    return [Series(label, [run], method_colours(1)[0])]
+    return [Series(label, [run], method_colours(1)[0], run.reference)]
 
 
 def write_report(
@@ -504,7 +560,9 @@ def _page(
         f"![mIoU over missions and labelled images]({miou_png.relative_to(out)})",
         "",
         "Mean over each method's runs; the band is the 95 % Student-t confidence interval, cut to "
-        "[0, 1] (none for a single run). Right: against the mean number of labelled images after each mission.",
+        "[0, 1] (none for a single run). Right: against the mean number of labelled images after each mission. "
+        "A ceiling arm (trained on every survey cell) is the dashed line at its mean final mIoU, its "
+        "band the interval; the random pool and random walk are marked in the legend.",
         "",
         f"## The map after mission {mission}",
         "",

@@ -19,7 +19,35 @@ Student-t confidence interval over a method's runs; one run has no interval):
   matrix covers (from the largest first-mission count to the smallest
   last-mission count), divided by that range's width. It is the mean mIoU over
   a common budget, so methods that collect more images per mission gain
-  nothing from the wider range they span.
+  nothing from the wider range they span. Ceiling runs (below) are left out of
+  that range, which their one mission of every cell would empty, and have no
+  AUC (n/a).
+* **Reference arms**, recognised from each run's resolved ``config.yaml``
+  (names play no part; a config without ``missions.candidates`` or the
+  ``acquisition`` section reads as their defaults, ``flown`` and the default
+  rule): the **ceiling** has ``missions.candidates: survey`` and no
+  ``missions.annotation_budget`` (trained on every survey cell);
+  **random_pool** has ``missions.candidates: survey``, a budget and the
+  control acquisition rule (run.json ``roles.acquisition == "control"``, or
+  ``acquisition.name == "random"`` where run.json predates the role: K cells
+  a mission drawn from the whole survey); the **random walk** has
+  ``planner.name: random_walk`` and the flown candidates. A method is a
+  reference when all its runs are (the ``reference`` column).
+* **Labels to 90 % of the ceiling**: ``labelled_images`` of the first mission
+  whose mIoU reaches 0.9 times the ceiling's mean final mIoU (mean over the
+  ceiling runs of the last record's ``miou``) on the run's world (runs whose
+  ``world`` sections are equal; reached to within 1e-9, for rounding; no
+  interpolation, as for the target). Reached or not as for the target; n/a
+  when the matrix has no ceiling run on the world of one of the method's runs.
+* **vs random pool** and **vs random walk**: the method's mean labels to 90 %
+  of the ceiling, or mean AUC, divided by that of the reference method: below
+  1 the method needs fewer labels, above 1 its AUC is higher (better). n/a
+  where the matrix has no such reference or either mean is n/a. A method's
+  random walk is the one with the method's acquisition rule where the matrix
+  has one, else the one with the default rule (``novelty_diversity``); where
+  several random walks (or random pools) remain, the one whose axis values
+  agree with the method's on the most axes, the first on a tie. A reference
+  compared with itself is 1.
 * **High-novelty cells caught**: for missions k >= 2, the cells whose novelty
   under the model the mission flew with (``missions/k-1/maps.npz``
   ``cell_novelty``) is above that model's beta (record k-1); the share of them
@@ -73,6 +101,19 @@ import yaml
 
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.experiments.matrix import canonical, read_matrix_json, run_status
+from novelmap.experiments.references import (
+    CEILING,
+    CEILING_SHARE,
+    DEFAULT_ACQUISITION,
+    RANDOM_POOL,
+    RANDOM_WALK,
+    acquisition_name,
+    pick,
+    ratio,
+    reference_of,
+    world_key,
+    world_text,
+)
 from novelmap.experiments.stability import (
     FORGOTTEN_IOU,
     LEARNT_IOU,
@@ -171,6 +212,12 @@ class RunData:
         if isinstance(roles, dict) and "planner" in roles:
             return roles["planner"]
         return LEGACY_ROLES.get(self.planner)
+
+    @cached_property
+    def reference(self) -> str | None:
+        """The reference arm the run is (:func:`references.reference_of`), or ``None``."""
+        roles = (self.store.run_info() or {}).get("roles")
+        return reference_of(self.config, roles if isinstance(roles, dict) else None)
 
     def path(self, mission: int) -> dict[str, list]:
         """``path.json`` of a committed mission: ``path`` (flown) and ``collected``."""
@@ -474,6 +521,38 @@ class MethodSummary:
     class_entropy: Interval | None
     is_lawnmower: bool
     is_oracle: bool
+    #: The reference arm every run of the method is (``None``: not a reference).
+    reference: str | None = None
+    #: The acquisition rule of the method's runs (the first run's config).
+    acquisition: str = DEFAULT_ACQUISITION
+    #: Labels to 90 % of the ceiling; ``None`` where not every run reached it or had one.
+    labels_to_ceiling: Interval | None = None
+    #: Runs that reached 90 % of their world's ceiling.
+    ceiling_reached: int = 0
+    #: Whether every run of the method has a ceiling on its world.
+    has_ceiling: bool = False
+    #: The mIoU target (90 % of the ceiling) when the method's runs share one world.
+    ceiling_target: float | None = None
+    labels_vs_random_pool: float | None = None
+    labels_vs_random_walk: float | None = None
+    auc_vs_random_pool: float | None = None
+    auc_vs_random_walk: float | None = None
+    #: The labels of the reference methods the ratios divide by.
+    random_pool_of: str | None = None
+    random_walk_of: str | None = None
+
+
+@dataclass(frozen=True)
+class Ceiling:
+    """The ceiling runs of one world: what "labels to 90 % of the ceiling" aims at."""
+
+    world: str
+    final_miou: Interval
+    methods: list[str]
+
+    @property
+    def target(self) -> float:
+        return CEILING_SHARE * self.final_miou.mean
 
 
 @dataclass
@@ -491,6 +570,8 @@ class Summary:
     damaged: dict[str, str] = field(default_factory=dict)
     #: Every run of the matrix, checked (complete, damaged, incomplete).
     runs: list[RunData] = field(default_factory=list)
+    #: The ceiling of each world that has one, by :func:`references.world_key`.
+    ceilings: dict[str, Ceiling] = field(default_factory=dict)
 
 
 def check_target(target: float) -> None:
@@ -523,7 +604,9 @@ def summarize_runs(
     methods = group_methods(runs)
     complete = [r for m in methods for r in m.runs]
     missions = max(len(r.records) for r in complete)
-    span = common_range(complete)
+    # The ceiling's one mission of every cell would empty the common range.
+    span = common_range([r for r in complete if r.reference != CEILING])
+    ceilings = ceilings_of(methods)
     class_names = list(
         dict.fromkeys(k for r in complete for k in (r.records[-1].get("pool_class_pixels") or {}))
     )
@@ -533,9 +616,11 @@ def summarize_runs(
         if r.planner_role == ORACLE
     }
     summaries = [
-        _summarize_method(m, target, missions, span, class_names, oracle_rates) for m in methods
+        _summarize_method(m, target, missions, span, class_names, oracle_rates, ceilings)
+        for m in methods
     ]
     _compare_to_lawnmowers(summaries)
+    _compare_to_references(summaries)
     notes = []
     if not oracle_rates:
         notes.append("no oracle run in the matrix: catches are not compared with the oracle")
@@ -554,7 +639,58 @@ def summarize_runs(
         notes,
         {r.name: r.damage for r in runs if r.damage is not None},
         list(runs),
+        ceilings,
     )
+
+
+def method_reference(runs: Sequence[RunData]) -> str | None:
+    """The reference arm all of ``runs`` are; ``None`` if they are none or differ."""
+    found = {r.reference for r in runs}
+    return found.pop() if len(found) == 1 else None
+
+
+def ceilings_of(methods: Sequence[Method]) -> dict[str, Ceiling]:
+    """Per world, the mean final mIoU of its ceiling runs (complete, checked)."""
+    finals: dict[str, list[float]] = {}
+    names: dict[str, list[str]] = {}
+    texts: dict[str, str] = {}
+    for method in methods:
+        for run in method.runs:
+            if run.reference != CEILING:
+                continue
+            key = world_key(run.config)
+            finals.setdefault(key, []).append(_number(run.records[-1].get("miou")))
+            if method.label not in names.setdefault(key, []):
+                names[key].append(method.label)
+            texts[key] = world_text(run.config)
+    out = {}
+    for key, values in finals.items():
+        final = mean_interval(values)
+        if final is not None:
+            out[key] = Ceiling(texts[key], final, names[key])
+    return out
+
+
+#: Tolerance of "reaches 90 % of the ceiling": 0.9 x 0.8 is 0.7200000000000001 in floats.
+_CEILING_TOLERANCE = 1e-9
+
+
+def _to_ceiling(
+    runs: Sequence[RunData], ceilings: Mapping[str, Ceiling]
+) -> tuple[Interval | None, int, bool, float | None]:
+    """Labels to 90 % of the ceiling: interval (all runs reached), runs reached, whether
+    every run has a ceiling on its world, and the target when they share one world."""
+    keys = [world_key(r.config) for r in runs]
+    if not runs or any(k not in ceilings for k in keys):
+        return None, 0, False, None
+    values = [
+        images_to_target(r.records, ceilings[k].target - _CEILING_TOLERANCE)
+        for r, k in zip(runs, keys, strict=True)
+    ]
+    reached = sum(v is not None for v in values)
+    interval = mean_interval(values) if reached == len(runs) else None
+    target = ceilings[keys[0]].target if len(set(keys)) == 1 else None
+    return interval, reached, True, target
 
 
 def _summarize_method(
@@ -564,8 +700,10 @@ def _summarize_method(
     span: tuple[float, float] | None,
     class_names: list[str],
     oracle_rates: dict[str, float | None],
+    ceilings: Mapping[str, Ceiling] | None = None,
 ) -> MethodSummary:
     runs = method.runs
+    reference = method_reference(runs)
     per_mission = [[r.records[k] for r in runs if len(r.records) > k] for k in range(missions)]
     miou = [mean_interval([_number(rec.get("miou")) for rec in recs]) for recs in per_mission]
     labelled = [mean_interval([rec["labelled_images"] for rec in recs]) for recs in per_mission]
@@ -581,6 +719,7 @@ def _summarize_method(
                     *span,
                 )
                 for r in runs
+                if r.reference != CEILING
             ]
         )
     rates, relative = [], []
@@ -596,6 +735,7 @@ def _summarize_method(
     balances = [class_balance(r.records) for r in runs]
     balances = [b for b in balances if b is not None]
     forgotten = [forgotten_classes(r.records) for r in runs if has_class_ious(r.records)]
+    to_ceiling, ceiling_reached, has_ceiling, ceiling_target = _to_ceiling(runs, ceilings or {})
     return MethodSummary(
         label=method.label,
         assignment=method.assignment,
@@ -620,6 +760,12 @@ def _summarize_method(
         class_entropy=mean_interval([b[1] for b in balances]),
         is_lawnmower=bool(runs) and all(r.planner_role == "baseline" for r in runs),
         is_oracle=bool(runs) and all(r.planner_role == ORACLE for r in runs),
+        reference=reference,
+        acquisition=acquisition_name(runs[0].config) if runs else DEFAULT_ACQUISITION,
+        labels_to_ceiling=to_ceiling,
+        ceiling_reached=ceiling_reached,
+        has_ceiling=has_ceiling,
+        ceiling_target=ceiling_target,
     )
 
 
@@ -631,6 +777,34 @@ def _compare_to_lawnmowers(methods: list[MethodSummary]) -> None:
     for m in methods:
         if m.images_to_target is not None and best > 0:
             m.vs_best_lawnmower = m.images_to_target.mean / best
+
+
+def _mean(value: Interval | None) -> float | None:
+    return None if value is None else value.mean
+
+
+def _compare_to_references(methods: list[MethodSummary]) -> None:
+    """The ratios to ``random_pool`` and to the random walk (see the module docstring)."""
+    pools = [m for m in methods if m.n_runs and m.reference == RANDOM_POOL]
+    walks = [m for m in methods if m.n_runs and m.reference == RANDOM_WALK]
+    for m in methods:
+        if not m.n_runs:
+            continue
+        same = [w for w in walks if w.acquisition == m.acquisition]
+        same = same or [w for w in walks if w.acquisition == DEFAULT_ACQUISITION]
+        pool, walk = pick(m.assignment, pools), pick(m.assignment, same)
+        if pool is not None:
+            m.random_pool_of = pool.label
+            m.labels_vs_random_pool = ratio(
+                _mean(m.labels_to_ceiling), _mean(pool.labels_to_ceiling)
+            )
+            m.auc_vs_random_pool = ratio(_mean(m.auc), _mean(pool.auc))
+        if walk is not None:
+            m.random_walk_of = walk.label
+            m.labels_vs_random_walk = ratio(
+                _mean(m.labels_to_ceiling), _mean(walk.labels_to_ceiling)
+            )
+            m.auc_vs_random_walk = ratio(_mean(m.auc), _mean(walk.auc))
 
 
 # -- output --------------------------------------------------------------------------------------
@@ -676,6 +850,15 @@ def summary_rows(summary: Summary) -> list[dict[str, Any]]:
         for c in summary.class_names:
             share = m.class_share.get(c)
             row[f"share_{c}"] = "" if share is None else share.mean
+        row["reference"] = m.reference or ""
+        row.update(_interval_columns("labels_to_ceiling", m.labels_to_ceiling))
+        row["ceiling_reached_runs"] = m.ceiling_reached if m.has_ceiling else ""
+        row["ceiling_target"] = "" if m.ceiling_target is None else m.ceiling_target
+        for name in ("random_pool", "random_walk"):
+            for stat in ("labels", "auc"):
+                value = getattr(m, f"{stat}_vs_{name}")
+                row[f"{stat}_vs_{name}"] = "" if value is None else value
+            row[f"{name}_method"] = getattr(m, f"{name}_of") or ""
         rows.append(row)
     return rows
 
@@ -745,7 +928,8 @@ def markdown_tables(summary: Summary) -> list[str]:
         else:
             to_target = f"not reached ({m.reached}/{m.n_runs} runs)" if m.n_runs else "–"
         vs = "–" if m.vs_best_lawnmower is None else f"{m.vs_best_lawnmower:.2f}×"
-        rows.append([m.label, to_target, vs, fmt(m.auc)])
+        auc = NOT_AVAILABLE if m.reference == CEILING else fmt(m.auc)
+        rows.append([m.label, to_target, vs, auc])
     lines += _table(
         ["method", f"images to mIoU ≥ {summary.target:g}", "vs best lawnmower", auc_head], rows
     )
@@ -817,6 +1001,8 @@ def markdown_tables(summary: Summary) -> list[str]:
         rows,
     )
 
+    lines += _reference_tables(summary)
+
     lines += ["### Class balance of the labelled pool after the last mission", ""]
     rows = [
         [m.label, fmt(m.class_entropy, 2)]
@@ -825,6 +1011,86 @@ def markdown_tables(summary: Summary) -> list[str]:
     ]
     lines += _table(["method", "entropy"] + summary.class_names, rows)
     return lines
+
+
+def _ratio_text(value: float | None) -> str:
+    return NOT_AVAILABLE if value is None else f"{value:.2f}×"
+
+
+def _reference_tables(summary: Summary) -> list[str]:
+    """The section on the reference arms: what was found, then each method against them."""
+    ms = summary.methods
+    found = {
+        kind: [m.label for m in ms if m.n_runs and m.reference == kind]
+        for kind in (CEILING, RANDOM_POOL, RANDOM_WALK)
+    }
+    names = {CEILING: "ceiling", RANDOM_POOL: "random pool", RANDOM_WALK: "random walk"}
+    lines = [
+        "### Against the reference arms",
+        "",
+        "Reference arms found in the runs' configs: "
+        + "; ".join(
+            f"{names[kind]}: " + (", ".join(labels) if labels else "none")
+            for kind, labels in found.items()
+        )
+        + f". {NOT_AVAILABLE}: no such reference (or its number is {NOT_AVAILABLE}). "
+        "Labels ratios below 1: fewer labels; AUC ratios above 1: better.",
+        "",
+    ]
+    for c in summary.ceilings.values():
+        lines.append(
+            f"- ceiling on {c.world}: final mIoU {fmt(c.final_miou)} (n = {c.final_miou.n}), "
+            f"target {CEILING_SHARE * 100:g} % of it: {c.target:.3f}"
+        )
+    # Which reference a method is compared with only needs saying where there is a choice.
+    paired = []
+    for kind in (RANDOM_POOL, RANDOM_WALK):
+        if len(found[kind]) < 2:
+            continue
+        groups: dict[str, list[str]] = {}
+        for m in ms:
+            of = m.random_pool_of if kind == RANDOM_POOL else m.random_walk_of
+            if of is not None:
+                groups.setdefault(of, []).append(m.label)
+        paired += [
+            f"- compared with the {names[kind]} {of}: " + ", ".join(labels)
+            for of, labels in groups.items()
+        ]
+    lines += paired
+    if summary.ceilings or paired:
+        lines.append("")
+    rows = []
+    for m in ms:
+        if not m.has_ceiling:
+            to_ceiling = NOT_AVAILABLE
+        elif m.labels_to_ceiling is not None:
+            to_ceiling = fmt(m.labels_to_ceiling, digits=1)
+        else:
+            to_ceiling = f"not reached ({m.ceiling_reached}/{m.n_runs} runs)"
+        auc = NOT_AVAILABLE if m.reference == CEILING or m.auc is None else fmt(m.auc)
+        rows.append(
+            [
+                m.label,
+                m.reference or "–",
+                to_ceiling,
+                _ratio_text(m.labels_vs_random_pool),
+                _ratio_text(m.labels_vs_random_walk),
+                auc,
+                _ratio_text(m.auc_vs_random_pool),
+                _ratio_text(m.auc_vs_random_walk),
+            ]
+        )
+    header = [
+        "method",
+        "reference",
+        f"labels to {CEILING_SHARE * 100:g} % of ceiling",
+        "vs random pool",
+        "vs random walk",
+        "AUC",
+        "AUC vs random pool",
+        "AUC vs random walk",
+    ]
+    return lines + _table(header, rows)
 
 
 def summary_markdown(summary: Summary) -> str:
