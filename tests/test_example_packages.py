@@ -1,22 +1,27 @@
 """The example plugin packages as a user gets them: installed, found through their
-entry points, passing novelmap's conformance kit with their own tests; and the
-example planner ``gradient_ascent`` on small cases worked by hand."""
+entry points, passing novelmap's conformance kit with their own tests, the
+acquisition rule in a pipeline; and the example planner ``gradient_ascent`` and
+the example acquisition rule ``ranked_kcenter`` on small cases worked by hand."""
 
 from __future__ import annotations
 
+import json
 import re
 import sys
 
 import numpy as np
 import pytest
+import yaml
 from support_examples import EXAMPLES, install_examples, run_python
 
 from novelmap.api import MissionMemory, MissionSpec, Observation
 from novelmap.errors import UserError
 
 sys.path.insert(0, str(EXAMPLES / "novelmap-gradient" / "src"))
+sys.path.insert(0, str(EXAMPLES / "novelmap-kcenter" / "src"))
 
 from novelmap_gradient import GradientAscentPlanner  # noqa: E402
+from novelmap_kcenter import ranked_k_center  # noqa: E402
 
 # -- installed: entry points and the packages' own conformance tests -------------------
 
@@ -24,14 +29,16 @@ from novelmap_gradient import GradientAscentPlanner  # noqa: E402
 @pytest.fixture(scope="module")
 def examples_env(tmp_path_factory) -> tuple[dict[str, str], object]:
     root = tmp_path_factory.mktemp("examples")
-    return install_examples(root, "novelmap-mahalanobis", "novelmap-gradient"), root
+    env = install_examples(root, "novelmap-mahalanobis", "novelmap-gradient", "novelmap-kcenter")
+    return env, root
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "package, tests",
-    # Each example's tests are one per conformance check of its kind.
-    [("novelmap-mahalanobis", 7), ("novelmap-gradient", 11)],
+    # One test per conformance check of the example's kind; novelmap-kcenter adds
+    # 3 worked by hand to the 6 acquisition checks.
+    [("novelmap-mahalanobis", 7), ("novelmap-gradient", 11), ("novelmap-kcenter", 9)],
 )
 def test_each_example_passes_the_conformance_kit_through_its_entry_point(
     examples_env, package, tests
@@ -55,6 +62,58 @@ def test_the_installed_planner_is_listed_with_its_distribution(examples_env):
     ]
     assert "[novelmap-gradient]" in header
     assert "revisit_penalty = 3.0" in out.stdout
+
+
+def test_the_installed_acquisition_rule_is_listed_with_its_distribution(examples_env):
+    env, _ = examples_env
+    out = run_python(["-m", "novelmap.cli", "plugins", "--kind", "acquisition"], env)
+    assert out.returncode == 0, out.stderr
+    [header] = [
+        line
+        for line in out.stdout.splitlines()
+        if line.split()[:2] == ["acquisition", "ranked_kcenter"]
+    ]
+    assert "[novelmap-kcenter]" in header
+    assert "alpha = None" in out.stdout and "batch_size = 32" in out.stdout
+    # Beside the built-ins, not instead of them.
+    assert any(line.split()[:2] == ["acquisition", "coreset"] for line in out.stdout.splitlines())
+
+
+@pytest.mark.slow
+def test_a_pipeline_runs_with_the_example_acquisition_rule(examples_env, tmp_path):
+    # Every unlabelled survey cell is a candidate (14 of the 16 in mission 2), so
+    # mission 2's budget of 2 is the rule's choice; mission 1's precedes any model.
+    env, _ = examples_env
+    config = tmp_path / "pipeline.yaml"
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "world": {"name": "synthetic", "params": {"height": 256, "width": 256}},
+                "segmenter": {
+                    "name": "fcn",
+                    "params": {"width": 0.0625, "epochs": 1, "augment": False},
+                },
+                "acquisition": {"name": "ranked_kcenter"},
+                "missions": {
+                    "count": 2,
+                    "energy": 8,
+                    "cell_size": 64,
+                    "annotation_budget": 2,
+                    "candidates": "survey",
+                },
+                "threads": 1,
+            }
+        ),
+        encoding="utf-8",
+    )
+    out_dir = tmp_path / "run"
+    out = run_python(["-m", "novelmap.cli", "run", str(config), "--out", str(out_dir), "-q"], env)
+    assert out.returncode == 0, out.stderr
+    records = [json.loads(line) for line in (out_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["mission"], r["new_images"], r["labelled_images"]) for r in records] == [
+        (1, 2, 2),
+        (2, 2, 4),
+    ]
 
 
 # -- gradient_ascent, worked by hand ---------------------------------------------------
@@ -137,3 +196,32 @@ def test_step_before_reset_and_bad_params_are_refused():
     assert (
         str(err.value) == "GradientAscentPlanner.revisit_penalty: expected a number >= 0, got -1.5"
     )
+
+
+# -- ranked_kcenter, worked by hand -----------------------------------------------------
+
+# One labelled vector at 0 and three candidates on a line, least confidence falling
+# as they get farther: coverage and uncertainty disagree.
+LINE, POOL, DOUBT = np.array([[1.0], [3.0], [4.0]]), np.zeros((1, 1)), np.array([0.6, 0.3, 0.0])
+
+
+def test_coverage_alone_is_k_center_greedy():
+    # 4 is farthest from 0; then 1 and 3 are both 1 from a centre: the lower index.
+    assert ranked_k_center(LINE, POOL, DOUBT, 2, alpha=1.0) == [2, 0]
+
+
+def test_uncertainty_alone_ranks_by_least_confidence():
+    assert ranked_k_center(LINE, POOL, DOUBT, 2, alpha=0.0) == [0, 1]
+
+
+def test_cardosos_alpha_moves_from_coverage_to_uncertainty():
+    # Pick 1: alpha = |U| / (|U| + |L|) = 3 / 4, the coverage terms d / (1 + d) are
+    # 1/2, 3/4, 4/5: scores 0.525, 0.6375, 0.6, so 3. Pick 2: alpha = 2 / 4, 1 and 4
+    # are both 1 from a centre (1/2): 0.25 + 0.3 beats 0.25 + 0, so 1.
+    assert ranked_k_center(LINE, POOL, DOUBT, 2) == [1, 0]
+
+
+def test_without_labelled_vectors_the_medoid_comes_first():
+    # Mean distances to the others: 1 -> 5/3, 3 -> 1, 4 -> 4/3; then alpha = 2 / 3.
+    assert ranked_k_center(LINE, np.zeros((0, 1)), np.zeros(3), 1) == [1]
+    assert ranked_k_center(LINE, np.zeros((0, 1)), np.zeros(3), 3) == [1, 0, 2]
