@@ -786,7 +786,10 @@ def run_pipeline(
     store.check_claimable()
     digest = cfg.config_hash()
     if not fresh and store.is_run and store.is_complete and store.stored_hash() == digest:
-        return RunResult(store.root, cfg, store.mission_records())
+        done = store.mission_records()
+        # Finished, unless a record was cut short since: then that mission is redone.
+        if len(done) == cfg.missions.count:
+            return RunResult(store.root, cfg, done)
     plan = preflight(cfg, registry)
     created = not store.root.exists()
     store.claim()

@@ -62,6 +62,23 @@ STATE = "state"
 SEGMENTER_STATE = "segmenter.pt"
 PLANNER_STATE = "planners.json"
 MEMORY_STATE = "memory.npz"
+#: The files novelmap writes into ``missions/NNN/`` (the geodata's names are
+#: ``novelmap.geo_output``'s) and into its ``state/``: resume removes these
+#: names and no others.
+MISSION_FILES = (
+    "path.json",
+    "maps.npz",
+    SEGMENTER_STATE,
+    "prediction.tif",
+    "prediction.qml",
+    "novelty.tif",
+    "path.geojson",
+    "path.wgs84.geojson",
+    "path.plan",
+)
+STATE_FILES = (SEGMENTER_STATE, PLANNER_STATE, MEMORY_STATE)
+#: The top-level files novelmap writes through temporary names.
+TOP_FILES = (MARKER, CONFIG, RUN_JSON, METRICS, COMPLETE, FAILED)
 #: Every top-level entry novelmap writes into a run directory; ``--fresh``
 #: removes these and nothing else.
 OWNED = (COMPLETE, RUN_JSON, METRICS, CONFIG, FAILED, LOG, MISSIONS)
@@ -85,6 +102,50 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def temp_target(entry: str) -> str | None:
+    """The name whose temporary file :func:`atomic_write` calls ``entry``
+    (``.<name>.<8 random characters>.tmp``, as ``tempfile.mkstemp`` draws
+    them), or ``None`` when ``entry`` is not such a name."""
+    if not (entry.startswith(".") and entry.endswith(".tmp")):
+        return None
+    stem, _, random_part = entry[1:-4].rpartition(".")
+    if not stem or len(random_part) != 8 or not random_part.replace("_", "").isalnum():
+        return None
+    return stem
+
+
+def is_temp_of(entry: str, names: tuple[str, ...]) -> bool:
+    """Whether ``entry`` is a temporary file :func:`atomic_write` made for one of ``names``."""
+    return temp_target(entry) in names
+
+
+def remove_owned_temps(directory: Path, names: tuple[str, ...]) -> None:
+    """Remove the temporary files of ``names`` an interrupted write left in ``directory``."""
+    if directory.is_symlink() or not directory.is_dir():
+        return
+    for entry in directory.iterdir():
+        if is_temp_of(entry.name, names) and entry.is_file() and not entry.is_symlink():
+            entry.unlink(missing_ok=True)
+
+
+def remove_owned(directory: Path, names: tuple[str, ...]) -> None:
+    """Remove ``names`` (files, or links at those names, never their targets) and their
+    temporary files from ``directory``; anything else in it stays."""
+    if directory.is_symlink() or not directory.is_dir():
+        return
+    remove_owned_temps(directory, names)
+    for name in names:
+        path = directory / name
+        if path.is_symlink() or path.is_file():
+            path.unlink(missing_ok=True)
+
+
+def remove_empty(directory: Path) -> None:
+    """Remove ``directory`` if it is an empty folder (not a link); otherwise leave it."""
+    if directory.is_dir() and not directory.is_symlink() and not any(directory.iterdir()):
+        directory.rmdir()
 
 
 def write_text(path: Path, text: str) -> None:
@@ -133,6 +194,13 @@ class RunStore:
         return DamagedRunError(
             f"{self.root / name}: {problem}; the run cannot be read back: "
             f"run again with --fresh to start it over, or delete {self.root}"
+        )
+
+    def linked(self, name: str | Path) -> UserError:
+        """The error for a link at ``name``, where novelmap keeps its own folders."""
+        return UserError(
+            f"{self.root / name}: a symbolic link where novelmap keeps its missions; novelmap "
+            "never writes or deletes through links: remove the link, or choose another --out"
         )
 
     # -- ownership ------------------------------------------------------------
@@ -233,12 +301,13 @@ class RunStore:
             raise UserError(
                 f"{self.root}: not a novelmap run directory; --fresh deletes only those"
             )
-        for name in OWNED:
-            path = self.root / name
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path)
-            else:
-                path.unlink(missing_ok=True)
+        for _, d in self._mission_dirs():  # a planted link is refused before anything goes
+            remove_owned(d / STATE, STATE_FILES)
+            remove_owned(d, MISSION_FILES)
+            remove_empty(d / STATE)
+            remove_empty(d)
+        remove_empty(self.root / MISSIONS)
+        remove_owned(self.root, tuple(name for name in OWNED if name != MISSIONS))
 
     def finish(self, status: str = "complete") -> None:
         """Mark the run finished (or failed): the marker first, so run.json is never ahead."""
@@ -252,21 +321,50 @@ class RunStore:
         write_json(self.root / RUN_JSON, run)
 
     def tidy(self, committed: int) -> None:
-        """After a kill: remove temp files, uncommitted missions and superseded state."""
-        for tmp in self.root.rglob(".*.tmp"):
-            if tmp.is_file():
-                tmp.unlink(missing_ok=True)
-        missions = self.root / MISSIONS
-        if not missions.is_dir():
-            return
-        for d in missions.iterdir():
-            n = int(d.name) if d.name.isdigit() else None
-            if n is None or not d.is_dir():
-                continue
+        """After a kill: remove temp files, uncommitted missions and superseded state.
+
+        Only names novelmap writes are removed (:data:`MISSION_FILES`,
+        :data:`STATE_FILES`, the top-level files and their temporary names), a
+        folder only once it is empty, and nothing through a link: a user's own
+        files, and numbered folders novelmap never wrote into, stay as they are.
+        A link where novelmap writes its missions is refused before anything
+        is removed or written.
+        """
+        mission_dirs = self._mission_dirs()
+        remove_owned_temps(self.root, TOP_FILES)
+        for n, d in mission_dirs:
+            state = d / STATE
             if n > committed:
-                shutil.rmtree(d)
-            elif n < committed - 1:
-                shutil.rmtree(d / STATE, ignore_errors=True)
+                remove_owned(state, STATE_FILES)
+                remove_owned(d, MISSION_FILES)
+                remove_empty(state)
+                remove_empty(d)
+                continue
+            remove_owned_temps(d, MISSION_FILES)
+            if n < committed - 1:
+                remove_owned(state, STATE_FILES)
+                remove_empty(state)
+            else:
+                remove_owned_temps(state, STATE_FILES)
+
+    def _mission_dirs(self) -> list[tuple[int, Path]]:
+        """The numbered folders under ``missions/`` (``NNN``); a link there, or at
+        ``missions/`` itself or a ``state/``, is refused (:meth:`linked`)."""
+        missions = self.root / MISSIONS
+        if missions.is_symlink():
+            raise self.linked(MISSIONS)
+        if not missions.is_dir():
+            return []
+        found = []
+        for d in sorted(missions.iterdir()):
+            if not (len(d.name) == 3 and d.name.isdigit()):
+                continue
+            rel = Path(MISSIONS) / d.name
+            if d.is_symlink() or (d / STATE).is_symlink():
+                raise self.linked(rel if d.is_symlink() else rel / STATE)
+            if d.is_dir():
+                found.append((int(d.name), d))
+        return found
 
     def open_log(self) -> TextIO:
         """``log.txt`` opened for appending, line-buffered.
@@ -367,7 +465,8 @@ class RunStore:
         _crash_point("after-commit", mission)
         # The previous mission's state stays: a record cut short is redone from it.
         if mission > 2:
-            shutil.rmtree(self.state_dir(mission - 2), ignore_errors=True)
+            remove_owned(self.state_dir(mission - 2), STATE_FILES)
+            remove_empty(self.state_dir(mission - 2))
 
     def read_path(self, mission: int) -> dict[str, list]:
         name = Path(MISSIONS) / f"{mission:03d}" / "path.json"

@@ -180,16 +180,19 @@ def test_summarize_names_a_damaged_run_once_and_summarises_the_others(matrix, ca
     assert rows[1].startswith("planner=ipp,ipp,1,0,1,")
 
 
-def test_a_cut_last_line_is_no_damage(matrix, capsys):
-    # What a kill during the (atomic) commit can never leave, but a copy cut short can:
-    # the last record is dropped silently and the run counts with its other missions.
+def test_a_complete_run_short_of_its_last_mission_is_damage(matrix, capsys):
+    # A kill during the (atomic) commit can never leave this; a copy cut short can. The
+    # records read stop before the cut line, so a run marked complete is one mission
+    # short: it is left out with one line that says so, never counted as if finished.
     out, names = matrix
     path = out / names[0] / METRICS
     text = path.read_text()
     path.write_text(text[: text.rstrip("\n").rfind("\n") + 1] + '{"mission": 3, "mi')
     assert main(["summarize", str(out)]) == 0
-    assert _stderr_lines(capsys) == []
-    assert "Left out, damaged" not in (out / "summary.md").read_text()
+    lines = _stderr_lines(capsys)
+    assert len(lines) == 1 and names[0] in lines[0]
+    assert "2 of 3 missions, though the run is marked complete" in lines[0]
+    assert "Left out, damaged" in (out / "summary.md").read_text()
     assert len(RunStore(out / names[0]).records()) == 2
 
 

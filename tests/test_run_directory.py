@@ -198,14 +198,15 @@ def test_a_damaged_run_is_one_line_and_nothing_is_rewritten(finished, tmp_path, 
 
 def test_opening_a_run_removes_temp_files_and_uncommitted_missions(finished, tmp_path):
     run = _interrupted(finished, tmp_path, committed=2)
-    (run / ".metrics.jsonl.abc123.tmp").write_text("half")
-    (run / "missions" / "002" / ".path.json.x.tmp").write_text("half")
-    # Mission 3 was written but never committed: its folder goes, the mission is redone.
-    (run / "missions" / "003" / "stray").write_text("from the killed attempt")
+    # Temporary names as atomic_write draws them: .<name>.<8 characters>.tmp
+    (run / ".metrics.jsonl.abc123xy.tmp").write_text("half")
+    (run / "missions" / "002" / ".path.json.x_7k2m9q.tmp").write_text("half")
+    # Mission 3 was written but never committed: its files go, the mission is redone.
+    (run / "missions" / "003" / "path.json").write_text("from the killed attempt")
     result = run_pipeline(TINY, out=run)
     assert [r["mission"] for r in result.records] == [1, 2, 3]
     assert not list(run.rglob("*.tmp"))
-    assert not (run / "missions" / "003" / "stray").exists()
+    assert json.loads((run / "missions" / "003" / "path.json").read_text())  # rewritten
     assert not (run / "missions" / "001" / "state").exists()
 
 

@@ -177,7 +177,10 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("dir", help="a matrix directory or a run directory")
     p.add_argument(
-        "--mission", type=_positive_int, default=3, help="mission the map figures show (default: 3)"
+        "--mission",
+        type=_positive_int,
+        default=None,
+        help="mission the map figures show (default: 3, or a run's last if it has fewer)",
     )
     p.add_argument(
         "--out", default=None, metavar="DIR", help="where to write (default: DIR/report)"

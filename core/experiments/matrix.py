@@ -62,6 +62,7 @@ from novelmap.experiments.matrix_status import (
     MATRIX_JSON,
     STATUSES,
     check_output,
+    check_same_matrix,
     dry_run_lines,
     echo_outcome,
     is_run_dir,
@@ -107,6 +108,8 @@ def run_matrix(
     found on disk.
     """
     check_output(matrix, resume)
+    if resume:
+        check_same_matrix(matrix, runs)
     matrix.output.mkdir(parents=True, exist_ok=True)
     statuses = {r.name: run_status(r.run_dir) for r in runs}
     skipped = [r.name for r in runs if statuses[r.name] == "complete"]
@@ -159,6 +162,7 @@ __all__ = [
     "RunSpec",
     "canonical",
     "check_output",
+    "check_same_matrix",
     "dry_run_lines",
     "expand",
     "is_run_dir",

@@ -59,6 +59,24 @@ def check_output(matrix: Matrix, resume: bool) -> None:
         )
 
 
+def check_same_matrix(matrix: Matrix, runs: Iterable[RunSpec]) -> None:
+    """Refuse to resume into a directory whose ``matrix.json`` is another matrix's: one
+    sharing none of its runs (name and config hash) with this one. A matrix file
+    edited to add seeds or arms shares its finished runs and is resumed; a
+    ``matrix.json`` that does not read back is rewritten, as ``--resume`` promises."""
+    try:
+        data = read_matrix_json(matrix.output)
+    except UserError:
+        return
+    old = {(r["name"], r.get("config_hash")) for r in data["runs"]}
+    if old and not old & {(r.name, r.config_hash) for r in runs}:
+        source = data.get("source") or "another matrix"
+        raise UserError(
+            f"{matrix.output}: holds the results of {source}, none of whose {len(old)} runs is "
+            "a run of this matrix; resume that matrix there, or choose another output"
+        )
+
+
 def stale_runs(directory: Path, names: set[str]) -> list[str]:
     """Run directories in ``directory`` that are not among ``names`` (an earlier matrix's)."""
     return sorted(
@@ -168,6 +186,7 @@ __all__ = [
     "MATRIX_JSON",
     "STATUSES",
     "check_output",
+    "check_same_matrix",
     "dry_run_lines",
     "echo_outcome",
     "is_run_dir",

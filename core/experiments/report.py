@@ -493,9 +493,13 @@ def _series_of_run(directory: Path) -> list[Series]:
     return [Series(label, [run], method_colours(1)[0], run.reference)]
 
 
+#: The mission the map figures show unless told.
+DEFAULT_MISSION = 3
+
+
 def write_report(
     directory: str | Path,
-    mission: int = 3,
+    mission: int | None = None,
     out: str | Path | None = None,
     target: float = 0.5,
     registry: Registry | None = None,
@@ -505,10 +509,13 @@ def write_report(
 
     Everything is read and checked before the output directory is made, so a
     report that fails on its input writes nothing. ``warn`` is told each
-    damaged run of a matrix, which is left out.
+    damaged run of a matrix, which is left out. ``mission`` is the mission the
+    map figures show: by default 3, or a single run's last when it has fewer; a
+    single run is refused a mission it has not committed, while a matrix shows
+    a run with fewer missions at its last.
     """
     directory = Path(directory)
-    if mission < 1:
+    if mission is not None and mission < 1:
         raise UserError(f"--mission: expected a mission number >= 1, got {mission}")
     check_target(target)
     is_matrix = (directory / MATRIX_JSON).is_file()
@@ -521,6 +528,16 @@ def write_report(
         series, meta, summary = _series_of_matrix(directory, target, warn)
     else:
         series, meta, summary = _series_of_run(directory), {}, None
+        committed = len(series[0].runs[0].records)
+        if mission is None:
+            mission = min(DEFAULT_MISSION, committed)
+        elif mission > committed:
+            raise UserError(
+                f"--mission {mission}: {directory} has {committed} committed mission(s); "
+                f"choose one of 1 to {committed}"
+            )
+    if mission is None:
+        mission = DEFAULT_MISSION
     out = Path(out) if out is not None else directory / "report"
     out.mkdir(parents=True, exist_ok=True)
     worlds = _Worlds(registry or get_registry())

@@ -253,6 +253,16 @@ class RunData:
             raise damaged(self.run_dir, CONFIG, "missing")
         if not self.records:
             raise damaged(self.run_dir, METRICS, "no committed mission")
+        missions = self.config.get("missions")
+        count = missions.get("count") if isinstance(missions, dict) else None
+        if self.store.is_complete and isinstance(count, int) and len(self.records) < count:
+            # Only damage shortens a finished run's records (every write is atomic).
+            raise damaged(
+                self.run_dir,
+                METRICS,
+                f"{len(self.records)} of {count} missions, though the run is marked complete "
+                "(resuming the run redoes the missing one)",
+            )
         output = self.config.get("output")
         if isinstance(output, dict) and isinstance(output.get("save_maps"), bool):
             save_maps = output["save_maps"]

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ import yaml
 
 from novelmap.dirlock import LOCK, DirectoryLock
 from novelmap.errors import DamagedRunError, UserError
-from novelmap.results import atomic_write, json_safe, write_json, write_text
+from novelmap.results import atomic_write, json_safe, temp_target, write_json, write_text
 
 MARKER = ".novelmap-serve"
 CONFIG = "config.yaml"
@@ -48,6 +49,23 @@ SERVICE = "service.json"
 SESSIONS = "sessions"
 SESSION = "session.json"
 SESSION_ID = re.compile(r"^[a-z0-9]{1,32}$")
+#: The arrays a session writes: ``images/R_C.npy``, ``labels/R_C.npy``, ``heat/KKKK.npy``.
+CELL_ARRAY = re.compile(r"^\d+_\d+\.npy$")
+STEP_ARRAY = re.compile(r"^\d{4,}\.npy$")
+
+
+def _is_folder(path: Path) -> bool:
+    return path.is_dir() and not path.is_symlink()
+
+
+def _remove_temps(directory: Path, owned: Callable[[str], object]) -> None:
+    """Remove ``atomic_write``'s temporary files of names ``owned`` accepts in ``directory``."""
+    if not _is_folder(directory):
+        return
+    for entry in directory.iterdir():
+        target = temp_target(entry.name)
+        if target is not None and owned(target) and entry.is_file() and not entry.is_symlink():
+            entry.unlink(missing_ok=True)
 
 
 class StateStore:
@@ -120,10 +138,26 @@ class StateStore:
         write_json(self.root / SERVICE, {"config_hash": config_hash, "novelmap_version": version})
 
     def tidy(self) -> None:
-        """Remove temporary files an interrupted write left behind."""
-        for tmp in self.root.rglob(".*.tmp"):
-            if tmp.is_file():
-                tmp.unlink(missing_ok=True)
+        """Remove temporary files an interrupted write left behind.
+
+        Only in the folders of the layout above, only temporary names of files
+        novelmap writes there (``atomic_write``'s), and never through a link:
+        anything else, a user's ``.notes.tmp`` included, stays.
+        """
+        _remove_temps(self.root, lambda name: name in (MARKER, CONFIG, SERVICE))
+        sessions = self.root / SESSIONS
+        if not _is_folder(sessions):
+            return
+        for session in sessions.iterdir():
+            if not (SESSION_ID.match(session.name) and _is_folder(session)):
+                continue
+            _remove_temps(session, lambda name: name == SESSION)
+            for sub in ("images", "labels"):
+                _remove_temps(session / sub, CELL_ARRAY.match)
+            missions = session / "missions"
+            for mission in missions.iterdir() if _is_folder(missions) else ():
+                if re.fullmatch(r"\d{3}", mission.name) and _is_folder(mission):
+                    _remove_temps(mission / "heat", STEP_ARRAY.match)
 
     # -- sessions -------------------------------------------------------------------
     def session_dir(self, sid: str) -> Path:
