@@ -23,8 +23,11 @@ $(VENV)/.installed: pyproject.toml Makefile
 demo: setup
 	$(BIN)/novelmap run examples/pipelines/default.yaml
 
+# The numerical tests run a second time on torch's portable kernels
+# (ATEN_CPU_CAPABILITY=default), standing in for another CPU.
 test: setup
 	$(BIN)/python -m pytest -q
+	ATEN_CPU_CAPABILITY=default $(BIN)/python -m pytest -q -m "numerical and not slow" -p no:cacheprovider
 
 lint: setup
 	$(BIN)/ruff check .

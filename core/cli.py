@@ -18,6 +18,7 @@ errors. ``python -m novelmap`` is the same command.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 import traceback
@@ -283,6 +284,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"novelmap: error: {line}", file=sys.stderr)
         return PluginError.exit_code
     except OSError as exc:
+        if exc.errno in _NO_SPACE:
+            # Every write is atomic: what is committed stays, the rest is redone on resume.
+            if debug:
+                traceback.print_exc()
+            where = f"writing {exc.filename}" if exc.filename else "writing its files"
+            print(
+                f"novelmap: error: no space left on the device ({where}); free some space and "
+                "run the same command again: finished missions and runs are kept",
+                file=sys.stderr,
+            )
+            return UserError.exit_code
         if exc.filename is None:
             return _internal_error()
         # A path the user gave that cannot be written or read: one line, like any CLI.
@@ -297,6 +309,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except Exception:
         return _internal_error()
+
+
+#: A full disk or an exhausted quota: the machine's state, not novelmap's bug.
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
 
 
 def _internal_error() -> int:

@@ -21,6 +21,7 @@ registered plugin, never an internal error of novelmap's.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 import traceback
@@ -72,7 +73,7 @@ from novelmap.scoring import NoveltyField, score_map
 from novelmap.seeding import derive_rng, derive_seed
 from novelmap.shared_forward import SharedForward
 from novelmap.starts import mission_start
-from novelmap.threads import torch_threads
+from novelmap.threads import compute_platform, torch_threads
 from novelmap.windowed import any_labelled
 
 
@@ -846,6 +847,7 @@ def _run_locked(
                     novelmap.__version__,
                     roles,
                     threads=_current_torch_threads(),
+                    platform=compute_platform(),
                 )
                 begun = True
                 for mission in range(len(done) + 1, cfg.missions.count + 1):
@@ -855,7 +857,9 @@ def _run_locked(
             status = "complete"
         except PluginError as exc:
             if begun:
-                exc.log_path = str(store.append_log(traceback.format_exc()))
+                # A full disk must not turn the plugin's error into another one.
+                with contextlib.suppress(OSError):
+                    exc.log_path = str(store.append_log(traceback.format_exc()))
             raise
         except KeyboardInterrupt:
             status = "interrupted"

@@ -7,6 +7,12 @@ manager for one run by whoever shows progress (``novelmap run`` without ``-q``,
 unregistered afterwards, as pytest registers its ``terminalreporter``.
 :class:`Progress` is the same line driven by direct calls, for code that runs a
 ``MissionLoop`` by hand (the planner service passes a disabled one).
+
+When standard error is not a terminal (a log file, a pipe, CI), a redrawn
+line would write a carriage-return frame for every flight step and epoch into
+the log; there the reporter writes plain lines instead, one per mission phase
+and one per finished mission, as pip and pytest do (:class:`PlainLines` is the
+same for the matrix's bar of runs).
 """
 
 from __future__ import annotations
@@ -35,8 +41,10 @@ class TerminalReporter:
     (:meth:`mission`, :meth:`step`, ...) show the same text.
     """
 
-    def __init__(self, desc: str = "missions") -> None:
+    def __init__(self, desc: str = "missions", plain: bool | None = None) -> None:
         self.desc = desc
+        #: Plain lines instead of a redrawn bar; by default when stderr is no terminal.
+        self.plain = (not _is_terminal()) if plain is None else plain
         self._bar = None
         self._mission = ""
 
@@ -75,10 +83,15 @@ class TerminalReporter:
     # -- the line ------------------------------------------------------------------------
     def open(self, total_missions: int) -> None:
         """Draw the line for a run of ``total_missions`` missions (closing any open one)."""
-        from tqdm import tqdm
-
         self.close()
-        self._bar = tqdm(total=total_missions, desc=self.desc, file=sys.stderr, dynamic_ncols=True)
+        if self.plain:
+            self._bar = PlainLines(total_missions, self.desc)
+        else:
+            from tqdm import tqdm
+
+            self._bar = tqdm(
+                total=total_missions, desc=self.desc, file=sys.stderr, dynamic_ncols=True
+            )
         self._mission = ""
 
     def mission(self, mission: int, planner: str) -> None:
@@ -86,10 +99,12 @@ class TerminalReporter:
         self._show("flying")
 
     def step(self, n: int, energy_left: int) -> None:
-        self._show(f"step {n}, {energy_left} moves left")
+        if not self.plain:  # a line per step would flood a log
+            self._show(f"step {n}, {energy_left} moves left")
 
     def epoch(self, epoch: int, loss: float) -> None:
-        self._show(f"training epoch {epoch} loss {loss:.3f}")
+        if not self.plain:
+            self._show(f"training epoch {epoch} loss {loss:.3f}")
 
     def phase(self, text: str) -> None:
         self._show(text)
@@ -113,6 +128,57 @@ class TerminalReporter:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+
+
+def _is_terminal() -> bool:
+    isatty = getattr(sys.stderr, "isatty", None)
+    return bool(isatty and isatty())
+
+
+class PlainLines:
+    """What a tqdm bar shows, as plain lines on stderr for a log: ``desc: n/total``
+    and the postfix, written when the count or the text changes (never a
+    carriage return). The subset of tqdm's interface novelmap's bars use."""
+
+    def __init__(self, total: int, desc: str, initial: int = 0) -> None:
+        self.total, self.desc, self.n = total, desc, initial
+        self._postfix = ""
+        self._last = ""
+        if initial:
+            self._write()
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        self._write()
+
+    def set_postfix_str(self, text: str = "", refresh: bool = True) -> None:
+        self._postfix = text
+        self._write()
+
+    def refresh(self) -> None:
+        self._write()
+
+    def close(self) -> None:
+        pass
+
+    def _write(self) -> None:
+        line = f"{self.desc}: {self.n}/{self.total}" + (
+            f"  {self._postfix}" if self._postfix else ""
+        )
+        if line != self._last:
+            print(line, file=sys.stderr, flush=True)
+            self._last = line
+
+
+def progress_bar(total: int, desc: str, initial: int = 0, unit: str = "it"):
+    """A tqdm bar on stderr where it is a terminal, else :class:`PlainLines`."""
+    if not _is_terminal():
+        return PlainLines(total, desc, initial)
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, initial=initial, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True
+    )
 
 
 class Progress(TerminalReporter):

@@ -274,16 +274,19 @@ class RunStore:
         version: str,
         roles: dict[str, str | None] | None = None,
         threads: int | None = None,
+        platform: dict[str, Any] | None = None,
     ) -> None:
         """Record the config this run directory holds; the caller holds the lock.
 
         ``roles`` (the planner's and the estimator's ``role``) go into run.json,
         where summaries read them; so does ``threads``, torch's thread count the
         run computes with (sums are ordered by it, so reproducing a run's numbers
-        needs it; with ``threads: null`` it is not in the config).
+        needs it; with ``threads: null`` it is not in the config). ``platform``
+        (``novelmap.threads.compute_platform()``) is the CPU it computes on; a run
+        resumed on other kernels keeps the earlier ones in ``platform_earlier``,
+        since its first missions came from them.
         """
-        (self.root / COMPLETE).unlink(missing_ok=True)
-        write_text(self.root / CONFIG, yaml.safe_dump(config, sort_keys=False))
+        earlier = self.run_info()
         info: dict[str, Any] = {
             "config_hash": config_hash,
             "novelmap_version": version,
@@ -293,6 +296,13 @@ class RunStore:
             info["roles"] = roles
         if threads is not None:
             info["torch_threads"] = threads
+        if platform is not None:
+            info["platform"] = platform
+            before = (earlier or {}).get("platform_earlier") or (earlier or {}).get("platform")
+            if before is not None and before != platform:
+                info["platform_earlier"] = before
+        (self.root / COMPLETE).unlink(missing_ok=True)
+        write_text(self.root / CONFIG, yaml.safe_dump(config, sort_keys=False))
         write_json(self.root / RUN_JSON, info)
 
     def clear(self) -> None:

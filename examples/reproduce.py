@@ -8,7 +8,11 @@ computed with: ``run.json``'s ``torch_threads`` where it has one, else a
 matrix worker's share of the cores, 1 on 2 workers of 2 cores). Then every
 mission's record (all but its wall-clock ``seconds``), ``path.json`` and the
 arrays of ``maps.npz`` must be identical. One line per run; exit 1 if any
-differs. docs/results.md says what it gave.
+differs. Identity holds only on the same CPU kernels: where ``run.json``
+records another kernel set than this machine's (``platform.capability``,
+e.g. AVX-512 against AVX2), or none, the line says so, since such a run can
+differ by rounding without any change of code. docs/results.md says what it
+gave.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from novelmap.threads import compute_platform
 
 
 def differences(old: Path, new: Path) -> list[str]:
@@ -47,6 +53,20 @@ def differences(old: Path, new: Path) -> list[str]:
     return problems
 
 
+def platform_note(info: dict, here: dict) -> str:
+    """Why a run may differ without a change of code: it came from other CPU kernels."""
+    recorded = info.get("platform_earlier") or info.get("platform")
+    if recorded is None:
+        return f" (run.json records no CPU; this machine computes with {here['capability']})"
+    if recorded.get("capability") != here["capability"]:
+        return (
+            f" (computed with {recorded.get('capability')} on {recorded.get('model')}, re-run with "
+            f"{here['capability']} on {here['model']}: other kernels round float32 sums "
+            "differently, so numbers may differ without any change of code)"
+        )
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
@@ -55,8 +75,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
     failed = 0
+    here = compute_platform()
     for run in args.runs:
-        threads = json.loads((run / "run.json").read_text()).get("torch_threads", args.threads)
+        info = json.loads((run / "run.json").read_text())
+        threads = info.get("torch_threads", args.threads)
         out = args.out / run.name
         command = [sys.executable, "-m", "novelmap", "run", str(run / "config.yaml"), "--out"]
         command += [str(out), "-q"] + ([f"--set=threads={threads}"] if threads else [])
@@ -66,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
         problems = differences(run, out)
         failed += bool(problems)
-        print(f"{run.name}: {'identical' if not problems else 'differs: ' + ', '.join(problems)}")
+        verdict = "identical" if not problems else "differs: " + ", ".join(problems)
+        print(f"{run.name}: {verdict}{platform_note(info, here)}")
     return 1 if failed else 0
 
 

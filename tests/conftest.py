@@ -7,6 +7,32 @@ import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+#: The modules whose float results come from torch's CPU kernels: ``make test``
+#: runs them a second time under ``ATEN_CPU_CAPABILITY=default`` (marker
+#: ``numerical``), standing in for a CPU with other vector units, so their
+#: tolerances are ones a float32 computation keeps on any x86 or ARM machine.
+NUMERICAL_MODULES = frozenset(
+    {
+        "test_acquisition_rules",
+        "test_evaluation",
+        "test_metrics",
+        "test_novelty_flow",
+        "test_novelty_knn",
+        "test_novelty_knn_search",
+        "test_novelty_mc_dropout",
+        "test_novelty_softmax",
+        "test_segmenter_fcn",
+        "test_segmenter_network",
+        "test_segmenter_training",
+    }
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.stem in NUMERICAL_MODULES:
+            item.add_marker(pytest.mark.numerical)
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _torch_threads():

@@ -38,3 +38,33 @@ def test_a_rerun_is_identical_and_a_changed_copy_is_not(tmp_path, capsys):
         "metrics.jsonl records",
         "missions/001/path.json",
     ]
+
+
+def test_a_run_from_other_cpu_kernels_is_named_as_such(tmp_path):
+    from novelmap.threads import compute_platform
+
+    here = compute_platform()
+    assert here["capability"] and here["machine"]
+    assert reproduce.platform_note({"platform": here}, here) == ""
+    other = {**here, "capability": "AVX512" if here["capability"] != "AVX512" else "AVX2"}
+    note = reproduce.platform_note({"platform": other}, here)
+    assert f"computed with {other['capability']}" in note and "without any change of code" in note
+    # A run resumed on other kernels is judged by the kernels its first missions used.
+    assert reproduce.platform_note({"platform": here, "platform_earlier": other}, here) == note
+    assert "records no CPU" in reproduce.platform_note({}, here)
+
+
+def test_run_json_records_the_platform_and_keeps_an_earlier_one_on_resume(tmp_path):
+    from novelmap.results import RunStore
+
+    store = RunStore(tmp_path / "r")
+    store.claim()
+    first = {"capability": "AVX512", "machine": "x86_64", "model": "A", "torch": "2"}
+    store.begin({"seed": 0}, "h", "0", platform=first)
+    assert store.run_info()["platform"] == first and "platform_earlier" not in store.run_info()
+    second = {**first, "capability": "AVX2", "model": "B"}
+    store.begin({"seed": 0}, "h", "0", platform=second)
+    assert store.run_info()["platform"] == second
+    assert store.run_info()["platform_earlier"] == first
+    store.begin({"seed": 0}, "h", "0", platform=second)  # a third attempt keeps the first CPU
+    assert store.run_info()["platform_earlier"] == first

@@ -67,3 +67,22 @@ def test_several_seeds_are_summarised_by_mean_and_range(config, registry, tmp_pa
     assert json.loads((out / "novelty_eval.json").read_text())["seeds"] == [0, 3]
     with pytest.raises(UserError, match="at least one seed"):
         evaluate_novelty_seeds(config, ["knn"], [], registry=registry)
+
+
+def test_a_pool_as_large_as_the_clean_cells_is_one_line_naming_the_option(registry):
+    # 64 cells of 64 px: the default --pool 200 would take every cell without the
+    # held-out class, leaving none to test "seen" on (was a ValueError traceback).
+    small = load_config(
+        {
+            "world": {"name": "synthetic", "params": {"height": 512, "width": 512, "seed": 0}},
+            "segmenter": {"name": "nearest_mean"},
+            "missions": {"cell_size": 64},
+        },
+        registry=registry,
+    )
+    with pytest.raises(UserError) as info:
+        evaluate_novelty(small, ["knn"], held_out="water", pool_size=200, registry=registry)
+    (line,) = info.value.lines
+    assert line.startswith("--pool 200: the survey has ") and "at most" in line
+    with pytest.raises(UserError, match="--pool 0: the pool needs at least one cell"):
+        evaluate_novelty(small, ["knn"], held_out="water", pool_size=0, registry=registry)

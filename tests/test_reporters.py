@@ -220,11 +220,13 @@ def test_the_terminal_reporter_is_registered_only_with_progress_and_only_for_the
         reporter = spy.seen[0]
         assert isinstance(reporter, TerminalReporter) and spy.seen == [reporter, reporter]
         assert reg.pm.get_plugin(TERMINAL_REPORTER) is None  # unregistered after the run
-        # The progress line as before it was a plugin: stderr only, per mission.
-        assert shown.out == ""
-        assert "missions:" in shown.err and "2/2" in shown.err
-        assert "m1 small_lawnmower: step 1, 6 moves left" in shown.err
-        assert "m2 ipp: training epoch 1 loss " in shown.err and "m2 ipp mIoU " in shown.err
+        # stderr is no terminal here: plain lines, one per phase and per mission, no \r.
+        assert shown.out == "" and "\r" not in shown.err
+        lines = shown.err.splitlines()
+        assert "missions: 0/2  m1 small_lawnmower: flying" in lines
+        assert any(line.startswith("missions: 2/2  m2 ipp mIoU ") for line in lines)
+        assert not any("step 1" in line or "training epoch" in line for line in lines)
+        assert len(lines) == len(set(lines))  # a line is written only when it changes
         spy.seen.clear()
         run_pipeline(CONFIG, out=tmp_path / "quiet", registry=reg)
         assert spy.seen == [None, None]  # no leak from the run before
@@ -378,3 +380,25 @@ def test_an_executor_plugin_loads_through_the_entry_point_group(monkeypatch, thi
         ("local", "novelmap"),
         ("ray", "novelmap"),
     ]
+
+
+def test_on_a_terminal_the_line_shows_every_step_and_epoch(reg, tmp_path, capsys, monkeypatch):
+    import novelmap.progress
+
+    monkeypatch.setattr(novelmap.progress, "_is_terminal", lambda: True)
+    run_pipeline(CONFIG, out=tmp_path / "tty", registry=reg, progress=True)
+    err = capsys.readouterr().err
+    assert "missions:" in err and "2/2" in err and "\r" in err  # one redrawn line
+    assert "m1 small_lawnmower: step 1, 6 moves left" in err
+    assert "m2 ipp: training epoch 1 loss " in err and "m2 ipp mIoU " in err
+
+
+def test_plain_lines_write_each_change_once(capsys):
+    from novelmap.progress import PlainLines
+
+    bar = PlainLines(3, "runs", initial=1)
+    bar.update(1)
+    bar.set_postfix_str("", refresh=True)  # nothing changed: no line
+    bar.set_postfix_str("1 failed")
+    bar.close()
+    assert capsys.readouterr().err.splitlines() == ["runs: 1/3", "runs: 2/3", "runs: 2/3  1 failed"]

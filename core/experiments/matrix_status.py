@@ -147,16 +147,13 @@ def dry_run_lines(runs: list[RunSpec]) -> list[str]:
 
 
 def progress_bar(total: int, done: int, enabled: bool):
-    """A tqdm bar of runs on stderr, or ``None`` when not ``enabled``."""
+    """A bar of runs on stderr (plain lines when stderr is no terminal), or ``None``
+    when not ``enabled``."""
     if not enabled:
         return None
-    import sys
+    from novelmap.progress import progress_bar as bar
 
-    from tqdm import tqdm
-
-    return tqdm(
-        total=total, initial=done, desc="runs", unit="run", file=sys.stderr, dynamic_ncols=True
-    )
+    return bar(total, "runs", initial=done, unit="run")
 
 
 def echo_outcome(

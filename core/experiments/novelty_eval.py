@@ -95,6 +95,9 @@ def evaluate_novelty(
     ``seed_params``: estimators with a ``seed`` parameter get ``config.seed``.
     """
     registry = registry or get_registry()
+    seed_param = config.seed if seed_params else None
+    # Every spec is checked before the world is painted and the segmenter trained.
+    specs = [(name, *parse_estimator(name, registry, config, seed_param)) for name in estimators]
     world = registry.build("world", config.world.name, config.world.params).load()
     m = config.missions
     grid = Grid.for_map(
@@ -118,6 +121,15 @@ def evaluate_novelty(
     clean = [c for c in grid.cells() if frac[c][k] == 0]
     if len(clean) < 2:
         raise UserError(f"held-out class {world.class_names[k]!r} is in nearly every cell")
+    if pool_size < 1:
+        raise UserError(f"--pool {pool_size}: the pool needs at least one cell")
+    if pool_size >= len(clean):
+        # Every cell without the class would be in the pool: none left to test "seen" on.
+        raise UserError(
+            f"--pool {pool_size}: the survey has {len(clean)} cells without the held-out "
+            f"class {world.class_names[k]!r} and the pool must leave some out to test on; "
+            f"choose --pool {max(1, len(clean) // 2)} or so (at most {len(clean) - 1})"
+        )
     rng = derive_rng(config.seed, 0, "bootstrap")
     chosen = rng.choice(len(clean), size=min(pool_size, len(clean)), replace=False)
     pool_cells = [clean[i] for i in sorted(chosen)]
@@ -157,11 +169,14 @@ def evaluate_novelty(
     seen = has_labels & (frac[..., k] == 0) & ~in_pool
     if not novel.any():
         raise UserError(f"no cell has {world.class_names[k]!r} as its majority class")
+    if not seen.any():  # the cells left out all hold a little of the class
+        raise UserError(
+            f"--pool {pool_size}: no cell outside the pool is free of {world.class_names[k]!r}; "
+            "choose a smaller --pool"
+        )
 
     rows = []
-    for name in estimators:
-        seed_param = config.seed if seed_params else None
-        plugin, params = parse_estimator(name, registry, config, seed_param)
+    for name, plugin, params in specs:
         estimator = plugin.build(params)
         t0 = time.perf_counter()
         estimator.prepare(grid.shape)  # as the pipeline does, once before the first fit
