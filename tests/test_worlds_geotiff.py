@@ -103,7 +103,7 @@ def test_crs_and_transform_come_back(site, monkeypatch, mode):
 def test_a_custom_crs_is_kept_as_wkt(tmp_path, monkeypatch):
     wkt = 'LOCAL_CS["site grid",UNIT["metre",1]]'
     write_geotiff(tmp_path / "i.tif", survey_image(), crs=wkt, nodata=0)
-    write_geotiff(tmp_path / "l.tif", class_ids())
+    write_geotiff(tmp_path / "l.tif", class_ids(), crs=wkt)
     _, world = load(monkeypatch, LAZY, image=str(tmp_path / "i.tif"), labels=str(tmp_path / "l.tif"), class_names=NAMES)  # fmt: skip
     assert world.crs is not None and not world.crs.startswith("EPSG:") and "site grid" in world.crs
 
@@ -111,7 +111,7 @@ def test_a_custom_crs_is_kept_as_wkt(tmp_path, monkeypatch):
 def test_the_world_keeps_the_survey_georeferencing(site, tmp_path, monkeypatch):
     other = (0.1, 0.0, 400_000.0, 0.0, -0.1, 2_700_000.0)
     write_geotiff(tmp_path / "c.tif", survey_image((90, 100)), nodata=0, crs="EPSG:32639", transform=other)  # fmt: skip
-    write_geotiff(tmp_path / "c_l.tif", class_ids((90, 100)))
+    write_geotiff(tmp_path / "c_l.tif", class_ids((90, 100)), crs="EPSG:32639", transform=other)
     for mode in (LAZY, EAGER):
         info, world = load(
             monkeypatch, mode, **site, class_names=NAMES,

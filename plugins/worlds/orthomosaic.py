@@ -20,6 +20,16 @@ No data: the ``nodata`` parameter, or else the image file's own masks (GDAL's
 nodata values, alpha bands, internal masks); a label raster's own masks mark
 unlabelled pixels. The survey image's georeferencing (CRS, transform) goes on
 the ``World``; the calibration and test maps keep theirs in their files.
+
+Alignment: where a map's image and its labels both carry a geotransform (GDAL
+reads it: GeoTIFF tags, a VRT's, a world file beside a PNG or JPEG), the
+labels must lie on the image's pixel grid: the same CRS where both name one,
+the same transform to ``raster.ALIGN_TOLERANCE_PX`` of a pixel, then the same
+size. Otherwise ``describe`` and ``load`` refuse, in one line naming the file,
+what differs and by how much (``raster.alignment_problem``); labels are never
+resampled. A raster without a geotransform (a plain PNG) is paired by position,
+as before. The calibration and test images are not compared with the survey's
+(another flight, another extent).
 """
 
 from __future__ import annotations
@@ -59,6 +69,7 @@ from novelmap_worlds.raster import (
     Normalise,
     RasterHeader,
     Scaling,
+    alignment_problem,
     as_bands,
     check_band_choice,
     check_bands,
@@ -300,6 +311,13 @@ class OrthomosaicWorld(Configurable, WorldSource):
         image = raster_header(image_path, "orthomosaic image")
         bands = check_band_choice(image.bands, self.bands, f"orthomosaic: {image_path}")
         labels = raster_header(labels_path, "orthomosaic labels")
+        image_info = _georeferenced(image_path, image)
+        labels_info = _georeferenced(labels_path, labels)
+        problem = alignment_problem(
+            labels_path, labels_info, image_path, image_info, image.shape[:2]
+        )
+        if problem:
+            raise UserError(f"orthomosaic: {problem}")
         _check_same_size(image_path, image.shape, labels_path, labels.shape)
         where = f"orthomosaic: {labels_path}"
         if self.colours:
@@ -308,9 +326,9 @@ class OrthomosaicWorld(Configurable, WorldSource):
         else:
             check_class_id_layout(labels.shape, labels.dtype, where)
         big = wants_windows(image, bands)
-        image_geo = _geo(image_path, image, "orthomosaic image") if big or geo else None
+        image_geo = _geo(image_path, image, image_info) if big or geo else None
         windowed = big and image_geo is not None
-        labels_geo = _geo(labels_path, labels, "orthomosaic labels") if windowed or geo else None
+        labels_geo = _geo(labels_path, labels, labels_info) if windowed or geo else None
         info = MapInfo(
             image.shape[0],
             image.shape[1],
@@ -561,13 +579,23 @@ class _Pair:
     labels_geo: GeoInfo | None
 
 
-def _geo(path: str, header: RasterHeader, what: str) -> GeoInfo | None:
-    """GDAL's view of a raster that GDAL reads here (not PNG or JPEG, which OpenCV
-    decodes) and sees as ``read_raster`` does; ``None`` otherwise."""
-    if reader_of(path, what) == "opencv":
+def _georeferenced(path: str, header: RasterHeader) -> GeoInfo | None:
+    """GDAL's view of any raster it opens (PNG and JPEG too: a world file, an
+    ``.aux.xml``) where it sees the pixels ``read_raster`` does (the same rows
+    and columns), for its georeferencing; ``None`` otherwise."""
+    info = gdal_info(path)
+    if info is None or info.shape[:2] != tuple(header.shape[:2]):
         return None
-    geo = gdal_info(path, what)
-    return geo if geo is not None and geo.agrees(header) else None
+    return info
+
+
+def _geo(path: str, header: RasterHeader, info: GeoInfo | None) -> GeoInfo | None:
+    """``info`` (``_georeferenced``) of a raster that GDAL reads here (not PNG or
+    JPEG, which OpenCV decodes) and sees as ``read_raster`` does (size, bands,
+    dtype): for its masks and windows; ``None`` otherwise."""
+    if reader_of(path, "orthomosaic raster") == "opencv":
+        return None
+    return info if info is not None and info.agrees(header) else None
 
 
 def _file_valid(rule: Validity | None, raw: np.ndarray, what: str) -> np.ndarray | None:

@@ -13,6 +13,11 @@ internal masks). The ``orthomosaic`` world uses it for georeferencing, for
 nodata from the file's metadata, and to read large rasters window by window
 (``novelmap.windowed``).
 
+``alignment_problem`` compares a companion raster's georeferencing (a label
+raster's) with its image's: the same CRS (rasterio's CRS equality), the same
+pixel grid (every corner of the image within ``ALIGN_TOLERANCE_PX`` of a pixel
+under both transforms); a raster without a geotransform is taken by position.
+
 ``raster_header`` tells the shape and dtype ``read_raster`` will return without
 reading pixels: the TIFF's first series from its tags, a PNG's IHDR (and
 whether a tRNS chunk adds alpha, as OpenCV does), a JPEG's SOF marker. Files
@@ -35,7 +40,10 @@ calibration map, so a brighter or darker epoch stays brighter or darker.
 from __future__ import annotations
 
 import functools
+import math
 import os
+import re
+import shlex
 import struct
 import warnings
 from dataclasses import dataclass
@@ -246,6 +254,166 @@ def _crs_string(crs) -> str | None:
     except Exception:  # an odd CRS: its WKT says it all
         pass
     return crs.to_wkt()
+
+
+#: A companion raster lies on its image's pixel grid when each corner of the
+#: image, mapped through both transforms, lands within this share of an image
+#: pixel of itself (float noise passes; a half-pixel or any real shift does not).
+ALIGN_TOLERANCE_PX = 0.01
+
+_UNITS = {"metre": " m", "meter": " m", "degree": "°", "foot": " ft", "US survey foot": " US ft"}
+
+
+def _crs(text: str):
+    """``text`` as a rasterio ``CRS``; ``None`` where it does not parse."""
+    try:
+        from rasterio.crs import CRS
+
+        return CRS.from_user_input(text)
+    except Exception:  # no rasterio, or a CRS PROJ does not know
+        return None
+
+
+def same_crs(a: str, b: str) -> bool:
+    """Whether two CRS strings (``GeoInfo.crs``) are one CRS, by rasterio's CRS
+    equality (an EPSG code equals its own WKT); their text where one does not parse."""
+    if a == b:
+        return True
+    ca, cb = _crs(a), _crs(b)
+    return ca == cb if ca is not None and cb is not None else False
+
+
+def crs_label(crs: str) -> str:
+    """A CRS for a message: ``EPSG:n``, or the name its WKT gives it."""
+    if crs.startswith("EPSG:"):
+        return crs
+    m = re.match(r'\s*[A-Z_]+\s*\[\s*"([^"]*)"', crs)
+    return f"'{m.group(1)}'" if m else repr(crs[:60])
+
+
+def _unit(crs: str | None) -> str:
+    """The suffix of a distance in ``crs``'s units: `` m``, ``°``, `` map units``."""
+    c = None if crs is None else _crs(crs)
+    try:
+        name = c.units_factor[0] if c is not None else None
+    except Exception:  # a CRS without units
+        name = None
+    return _UNITS.get(name, f" {name}") if name and name != "unknown" else " map units"
+
+
+def _num(v: float) -> str:
+    """``v`` to 6 significant digits, large values without an exponent."""
+    text = f"{v:.6g}"
+    if "e+" in text:
+        text = f"{v:.0f}"
+    return "0" if text == "-0" else text
+
+
+def _apply(t: tuple[float, ...], col: float, row: float) -> tuple[float, float]:
+    a, b, c, d, e, f = t[:6]
+    return a * col + b * row + c, d * col + e * row + f
+
+
+def _pixel_size(t: tuple[float, ...]) -> tuple[float, float]:
+    """Width and height of a pixel on the ground (length of each pixel axis)."""
+    a, b, _, d, e, _ = t[:6]
+    return math.hypot(a, d), math.hypot(b, e)
+
+
+def _warp_hint(path: str, image_path: str, image: GeoInfo, size: tuple[int, int]) -> str:
+    """How to put ``path`` onto the grid of the image at ``image_path``, as one
+    clause: ``rio warp --like`` (rasterio's CLI, installed with novelmap) copies
+    its CRS, transform and size; ``gdalwarp`` where they fit on its command line."""
+    src, like = shlex.quote(path), shlex.quote(image_path)
+    out = shlex.quote(str(Path(path).with_name(Path(path).stem + "_aligned.tif")))
+    rio = f"rio warp {src} {out} --like {like} --resampling nearest"
+    a, b, c, d, e, f = image.transform  # type: ignore[misc]
+    north_up = not b and not d and a > 0 and e < 0  # what gdalwarp -te describes
+    if not north_up or (image.crs is not None and not image.crs.startswith("EPSG:")):
+        return f"warp them onto it with {rio}"
+    h, w = size
+    srs = "" if image.crs is None else f"-t_srs {image.crs} "
+    te = " ".join(f"{v:.12g}" for v in (c, f + e * h, c + a * w, f))
+    return (
+        f"warp them onto it with gdalwarp {srs}-te {te} -ts {w} {h} -r near {src} {out} (or {rio})"
+    )
+
+
+def alignment_problem(
+    path: str,
+    geo: GeoInfo | None,
+    image_path: str,
+    image_geo: GeoInfo | None,
+    size: tuple[int, int],
+    noun: str = "labels",
+) -> str | None:
+    """What keeps the raster at ``path`` off the pixel grid of the image at
+    ``image_path`` (``size``: its rows, cols), as one line; ``None`` when they
+    agree or either lacks a geotransform (then they are paired by position).
+
+    CRSs are compared where both rasters have one (a world file without a
+    ``.prj`` gives a transform alone, compared in the image's units); transforms
+    by where each corner of the image lands under both (``ALIGN_TOLERANCE_PX``)."""
+    if geo is None or image_geo is None or geo.transform is None or image_geo.transform is None:
+        return None
+    t, ti = geo.transform, image_geo.transform
+    pw, ph = _pixel_size(ti)
+    if not (pw > 0 and ph > 0):  # a degenerate image transform: nothing to compare with
+        return None
+    remedy = (
+        f"{noun} must cover the same pixels as their image (novelmap does not resample "
+        f"{noun}): {_warp_hint(path, image_path, image_geo, size)}"
+    )
+    if geo.crs is not None and image_geo.crs is not None and not same_crs(geo.crs, image_geo.crs):
+        theirs, ours = crs_label(geo.crs), crs_label(image_geo.crs)
+        if theirs == ours:
+            theirs, ours = f"{theirs} (one definition)", f"{ours} (another)"
+        return f"{path}: CRS {theirs}, not {image_path}'s {ours}; {remedy}"
+    h, w = size
+    corners = [(0, 0), (w, 0), (0, h), (w, h)]
+    pixel = math.sqrt(pw * ph)
+
+    def drift(col: float, row: float, origin: bool = True) -> float:
+        """Distance, in image pixels, between where the two transforms put a corner
+        (``origin=False``: their linear parts alone)."""
+        (x, y), (xi, yi) = _apply(t, col, row), _apply(ti, col, row)
+        if not origin:
+            x, y, xi, yi = x - t[2], y - t[5], xi - ti[2], yi - ti[5]
+        return math.hypot(x - xi, y - yi) / pixel
+
+    if max(drift(c, r) for c, r in corners) <= ALIGN_TOLERANCE_PX:
+        return None
+    unit = _unit(image_geo.crs)
+    dx, dy = t[2] - ti[2], t[5] - ti[5]
+    # each direction that is off by more than the tolerance (both, where only together they are)
+    big = [v > ALIGN_TOLERANCE_PX for v in (abs(dx) / pw, abs(dy) / ph)]
+    if not any(big) and math.hypot(dx / pw, dy / ph) > ALIGN_TOLERANCE_PX:
+        big = [dx != 0, dy != 0]
+    parts = []
+    if big[0]:
+        parts.append(
+            f"{_num(abs(dx))}{unit} ({_num(abs(dx) / pw)} px) {'east' if dx > 0 else 'west'}"
+        )
+    if big[1]:
+        parts.append(
+            f"{_num(abs(dy))}{unit} ({_num(abs(dy) / ph)} px) {'north' if dy > 0 else 'south'}"
+        )
+    shift = f"origin {' and '.join(parts)} of {image_path}'s" if parts else ""
+    if max(drift(c, r, origin=False) for c, r in corners) <= ALIGN_TOLERANCE_PX:
+        return f"{path}: {shift}; {remedy}"
+    lw, lh = _pixel_size(t)
+    if abs(lw - pw) * w <= ALIGN_TOLERANCE_PX * pw and abs(lh - ph) * h <= ALIGN_TOLERANCE_PX * ph:
+        axes = ", ".join(_num(v) for v in (t[0], t[1], t[3], t[4]))
+        image_axes = ", ".join(_num(v) for v in (ti[0], ti[1], ti[3], ti[4]))
+        what = f"pixel axes (a, b, d, e) ({axes}), not {image_path}'s ({image_axes}): rotated or flipped"
+    else:
+        ratio = lw / pw
+        times = f", {_num(ratio)} times" if abs(ratio - lh / ph) < 1e-6 else ","
+        what = (
+            f"pixel size {_num(lw)} x {_num(lh)}{unit}{times} {image_path}'s "
+            f"{_num(pw)} x {_num(ph)}{unit}"
+        )
+    return f"{path}: {what}{'; ' + shift if shift else ''}; {remedy}"
 
 
 def _open_info(p: Path, what: str) -> GeoInfo:
