@@ -1,4 +1,4 @@
-"""Novelty thresholds alpha and beta for the planner's three regimes."""
+"""Novelty thresholds alpha and beta (the planner's three regimes) and novelty in their units."""
 
 from __future__ import annotations
 
@@ -19,3 +19,15 @@ def novelty_thresholds(
         raise ValueError("no finite cell novelty to calibrate thresholds on")
     alpha, beta = np.quantile(values, [lo, hi])
     return float(alpha), float(beta)
+
+
+def threshold_units(novelty: float, thresholds: tuple[float, float]) -> float:
+    """``novelty`` in threshold units, ``(D - alpha) / (beta - alpha)``: alpha is 0,
+    beta is 1; with ``beta == alpha`` the scale is taken as 1 (so ``D - alpha``).
+
+    The one conversion: the mission memory, the acquisition candidates and
+    ``ipp`` all measure novelty with it. Plugins reach it as
+    ``MissionMemory.threshold_units`` (``novelmap.api``)."""
+    alpha, beta = (float(t) for t in thresholds)
+    scale = beta - alpha if beta > alpha else 1.0
+    return (float(novelty) - alpha) / scale

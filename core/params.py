@@ -10,10 +10,11 @@ field with a default and a description) and writes no ``__init__`` of its own::
         def load(self) -> World: ...
 
 ``Checkerboard(size=64)`` then validates its keyword arguments against
-``Params`` exactly as a config's ``world.params`` is validated (one
-``UserError`` line per problem, e.g. ``Checkerboard.size: expected an integer
->= 8, got 4``), stores each parameter as an attribute of the same name and
-calls ``_after_init()`` for state derived from them. The class's signature
+``Params`` exactly as a config's ``world.params`` is validated (both by
+:func:`novelmap.validation.validate_model`: one ``UserError`` line per
+problem, e.g. ``Checkerboard.size: expected an integer >= 8, got 4``),
+stores each parameter as an attribute of the same name and calls
+``_after_init()`` for state derived from them. The class's signature
 (``inspect.signature``, ``help``) lists the parameters with their defaults;
 ``get_params``, ``set_params``, ``clone`` and ``repr`` follow scikit-learn.
 The registry takes ``Params`` as the plugin's params model, so the model, the
@@ -28,6 +29,8 @@ from typing import Any, ClassVar, Self
 
 from pydantic import BaseModel, ConfigDict
 from pydantic.fields import FieldInfo
+
+from novelmap.validation import validate_model
 
 
 class NoParams(BaseModel):
@@ -146,11 +149,8 @@ def _signature(model: type[BaseModel]) -> inspect.Signature:
 
 
 def _validated(cls: type[Configurable], params: dict[str, Any]) -> dict[str, Any]:
-    """``params`` checked against ``cls.Params`` as the config checks plugin params,
-    with the defaults filled in; a ``UserError`` with one line per problem."""
-    from novelmap.config import (
-        validate_model,  # the config imports the registry, which imports this
-    )
-
+    """``params`` checked against ``cls.Params`` as the config checks plugin params
+    (:func:`novelmap.validation.validate_model`), with the defaults filled in; a
+    ``UserError`` with one line per problem."""
     model = validate_model(cls.Params, params, prefix=(cls.__name__,), unknown="parameter")
     return model.model_dump()

@@ -23,8 +23,6 @@ ENTRY_POINT_GROUP = "novelmap"
 DISABLE_AUTOLOAD_ENV = "NOVELMAP_DISABLE_PLUGIN_AUTOLOAD"
 BUILTIN_DISTRIBUTION = "novelmap"
 
-_HOOKS = {kind.name: kind.hook for kind in PLUGIN_KINDS}
-
 
 @dataclass(frozen=True)
 class PluginSpec:
@@ -54,11 +52,11 @@ class Registry:
         for plugin in pm.get_plugins():
             name = pm.get_name(plugin)
             dist = provided_by.get(name, name)
-            for kind, hookname in _HOOKS.items():
-                # Call the hook for this one plugin so each spec knows its distribution.
-                others = [p for p in pm.get_plugins() if p is not plugin]
-                caller = pm.subset_hook_caller(hookname, remove_plugins=others)
-                caller(register=self._registrar(kind, dist))
+            # Call each kind's hook for this one plugin so each spec knows its distribution.
+            others = [p for p in pm.get_plugins() if p is not plugin]
+            for kind in PLUGIN_KINDS:
+                caller = pm.subset_hook_caller(kind.hook, remove_plugins=others)
+                caller(register=self._registrar(kind.name, dist))
 
     def _registrar(self, kind: str, dist: str):
         def register(

@@ -18,7 +18,7 @@ from support_worlds import ramp_image, write_png, write_rit18_v5
 
 from novelmap import hookspecs
 from novelmap.grid import Grid
-from novelmap.interfaces import Cell, MapData, World, WorldInfo, WorldSource
+from novelmap.interfaces import KINDS, PLUGIN_KINDS, Cell, MapData, World, WorldInfo, WorldSource
 from novelmap.registry import BUILTIN_DISTRIBUTION, Registry, get_registry
 from novelmap.testing import (
     PluginUnderTest,
@@ -136,6 +136,23 @@ def test_every_builtin_plugin_is_checked():
         assert {p.name for p in BUILTINS if p.kind == kind} >= builtin, kind
 
 
+def test_the_kit_reads_the_registrys_table_of_kinds():
+    # Every kind of novelmap.interfaces.PLUGIN_KINDS has checks, and the kit knows no other.
+    from novelmap.testing._base import infer_kind
+    from novelmap.testing.api import CHECKS
+
+    assert list(CHECKS) == list(KINDS)
+    for kind in PLUGIN_KINDS:
+        assert checks_for(kind.name)
+        assert infer_kind(kind.interface) == kind.name
+    with pytest.raises(ValueError, match=r"^kind must be one of world, segmenter, .*acquisition"):
+        checks_for("planners")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        PluginUnderTest("planners", "x", RandomWalkPlanner)
+    with pytest.raises(TypeError, match=r"one of the interfaces \(WorldSource, Segmenter, "):
+        infer_kind(object)
+
+
 def test_parametrize_gives_one_test_per_plugin_and_check_with_skips():
     [planner] = registered_plugins("planner", names=["ipp"])
     [control] = registered_plugins("novelty", names=["random"], skip=NOVELTY_SKIP)
@@ -176,7 +193,7 @@ def test_the_documented_example_plugins_conform(monkeypatch):
         pm.register(module, name=module.__name__)
     registry = Registry(pm)
     small = {"checkerboard": {"size": 64, "square": 16}, "mean_colour": {"patch": 4}}
-    for kind in ("world", "segmenter", "novelty", "planner"):
+    for kind in KINDS:
         [plugin] = registered_plugins(kind, params=small, registry=registry)
         for check in checks_for(kind):
             check(plugin)

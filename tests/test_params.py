@@ -191,6 +191,13 @@ def test_fcn_params_methods_and_derived_state():
     twin = seg.clone()
     assert twin.get_params() == seg.get_params() and not twin.is_fitted
     assert twin.default_layer == "conv2_1"
+    # default_layer has one source, the embedding_layer parameter (on the class: its default).
+    assert FCNSegmenter.default_layer == FCNParams().embedding_layer == "conv1_2"
+    twin.default_layer = "conv3_1"
+    assert (twin.embedding_layer, twin.default_layer) == ("conv3_1", "conv3_1")
+    with pytest.raises(UserError, match=r"^FCNSegmenter\.embedding_layer: expected 'conv1_1'"):
+        twin.default_layer = "fc7"
+    assert twin.default_layer == "conv3_1"
     sig = inspect.signature(FCNSegmenter).parameters
     assert list(sig) == list(FCNParams.model_fields)
     assert sig["width"].default == 0.125 and sig["width"].kind is inspect.Parameter.KEYWORD_ONLY

@@ -13,11 +13,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from novelmap.errors import PluginError
-from novelmap.interfaces import KINDS, PLUGIN_KINDS, WorldSource
+from novelmap.interfaces import PLUGIN_KINDS, WorldSource, plugin_kind
 from novelmap.plugin_checks import one_line, plugin_label
 
-#: The interface of each kind, to infer the kind of a class or instance.
-INTERFACES: dict[str, type] = {kind.name: kind.interface for kind in PLUGIN_KINDS}
+# The kinds and their interfaces: the registry's own table, ``PLUGIN_KINDS``.
 
 
 @dataclass(frozen=True)
@@ -38,15 +37,14 @@ class PluginUnderTest:
     label: str = ""
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        plugin_kind(self.kind)  # a ValueError naming the kinds for any other
         if not self.label:
             object.__setattr__(self, "label", f"{self.kind} plugin '{self.name}'")
 
     def build(self) -> Any:
         """A fresh instance, checked to implement the kind's interface."""
         obj = self.factory()
-        interface = INTERFACES[self.kind]
+        interface = plugin_kind(self.kind).interface
         if not isinstance(obj, interface):
             raise AssertionError(
                 f"the factory returned {type(obj).__name__}, not a {interface.__name__}"
@@ -147,14 +145,16 @@ def infer_kind(subject: Any) -> str:
         hasattr(subject, "build") and hasattr(subject, "distribution")
     ):
         return subject.kind
-    for kind, interface in INTERFACES.items():
+    for kind in PLUGIN_KINDS:
+        interface = kind.interface
         if isinstance(subject, interface) or (
             isinstance(subject, type) and issubclass(subject, interface)
         ):
-            return kind
+            return kind.name
+    interfaces = ", ".join(kind.interface.__name__ for kind in PLUGIN_KINDS)
     raise TypeError(
         f"cannot tell the kind of {subject!r}: pass a PluginUnderTest, a registry PluginSpec "
-        "or a subclass of one of the five interfaces"
+        f"or a subclass of one of the interfaces ({interfaces})"
     )
 
 

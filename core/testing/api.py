@@ -5,9 +5,11 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+from novelmap.interfaces import plugin_kind
 from novelmap.testing import acquisition, novelty, planners, segmenters, worlds
 from novelmap.testing._base import Check, PluginUnderTest, as_plugin, run_checks
 
+#: The checks of each kind of ``novelmap.interfaces.PLUGIN_KINDS`` (every kind has some).
 CHECKS: dict[str, tuple[Check, ...]] = {
     "world": worlds.CHECKS,
     "segmenter": segmenters.CHECKS,
@@ -19,10 +21,7 @@ CHECKS: dict[str, tuple[Check, ...]] = {
 
 def checks_for(kind: str) -> tuple[Check, ...]:
     """The named checks every plugin of ``kind`` is held to, in the order they run."""
-    try:
-        return CHECKS[kind]
-    except KeyError:
-        raise ValueError(f"kind must be one of {', '.join(CHECKS)}, got {kind!r}") from None
+    return CHECKS[plugin_kind(kind).name]  # a ValueError naming the kinds for any other
 
 
 def _check(kind: str, subject: Any, params: Mapping[str, Any] | None, skip: Iterable[str]):

@@ -22,7 +22,7 @@ def parametrize_with_checks(plugins: Iterable[Any]) -> Any:
     """A ``pytest.mark.parametrize("plugin, check", ...)`` over every check of every plugin.
 
     ``plugins`` holds ``PluginUnderTest`` values (see ``registered_plugins``),
-    registry ``PluginSpec`` values or subclasses of the five interfaces; each
+    registry ``PluginSpec`` values or subclasses of the interfaces; each
     pair is its own test, with the id ``<kind>:<name>-<check>``, and a check
     in the plugin's ``skip`` is marked skipped with its reason. Use::
 

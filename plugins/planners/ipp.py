@@ -13,7 +13,9 @@ negative log-likelihood), so every novelty is measured in *threshold units*:
 ``z = (D - alpha) / (beta - alpha)``, which puts alpha at 0 and beta at 1.
 Every constant below (initial novelty, penalties, gradient gain) is in these
 units, so one set of defaults works for every estimator. (With
-``alpha == beta`` the scale is taken as 1.)
+``alpha == beta`` the scale is taken as 1.) The conversion is the kernel's,
+``MissionMemory.threshold_units``, the one the mission memory and the
+acquisition candidates are measured with.
 
 One step at cell ``x_t`` with mean novelty ``D_t`` and heatmap gradient ``g``:
 
@@ -341,7 +343,8 @@ class IPPParams(BaseModel):
 class IPPPlanner(Configurable, GridPlanner):
     """Potential-field planner drawn towards novel cells; see the module docstring.
 
-    Fitted per mission: ``novelty_`` (every cell's D in threshold units),
+    Fitted per mission: ``thresholds_`` (the mission's ``(alpha, beta)``),
+    ``novelty_`` (every cell's D in threshold units),
     ``prior_`` (what ``novelty_`` started from: ``initial_novelty`` or the
     memory's prior), ``annotated_`` (the memory's annotated cells, all False
     without memory or with ``memory_annotated`` off), ``border_``,
@@ -367,9 +370,9 @@ class IPPPlanner(Configurable, GridPlanner):
             raise UserError(
                 f"ipp planner: thresholds must be finite with alpha <= beta, got {(alpha, beta)}"
             )
-        self.alpha_ = alpha
-        self.scale_ = beta - alpha if beta > alpha else 1.0
-        self.beta_units_ = (beta - alpha) / self.scale_  # 1, or 0 when alpha == beta
+        self.thresholds_ = (alpha, beta)
+        # 1, or 0 when alpha == beta.
+        self.beta_units_ = MissionMemory.threshold_units(beta, self.thresholds_)
         shape, memory = self.grid_.shape, spec.memory
         if memory is not None:
             problem = memory.problem(shape)
@@ -398,7 +401,7 @@ class IPPPlanner(Configurable, GridPlanner):
         """Novelty in threshold units; a NaN reading counts as an unseen cell (its prior)."""
         if not np.isfinite(novelty):
             return float(self.prior_[cell])
-        return (float(novelty) - self.alpha_) / self.scale_
+        return MissionMemory.threshold_units(novelty, self.thresholds_)
 
     def _choose(self, here: Cell, observation: Observation) -> Cell | None:
         if observation.novelty is None:

@@ -123,6 +123,20 @@ CHECKPOINT_VERSION = 1
 ARCHITECTURE_PARAMS = ("width", "batch_norm", "dropout", "upsampling")
 
 
+class _EmbeddingLayer:
+    """``Segmenter.default_layer`` read from the ``embedding_layer`` parameter, its one
+    source: an instance's value of it, and on the class its default in ``FCNParams``.
+    Setting ``default_layer`` sets ``embedding_layer`` (validated, as ``set_params``)."""
+
+    def __get__(self, obj: FCNSegmenter | None, owner: type[FCNSegmenter]) -> str:
+        if obj is None:
+            return owner.Params.model_fields["embedding_layer"].default
+        return obj.embedding_layer
+
+    def __set__(self, obj: FCNSegmenter, value: str) -> None:
+        obj.set_params(embedding_layer=value)
+
+
 class FCNSegmenter(Configurable, Segmenter):
     """FCN-8s segmenter with a VGG-16-style encoder; parameters as in ``FCNParams``
     (``FCNSegmenter.Params``), keyword-only and validated at construction.
@@ -136,13 +150,12 @@ class FCNSegmenter(Configurable, Segmenter):
     fit's cache ``hits``, ``misses``, ``entries`` and ``mib``).
     """
 
-    default_layer = "conv1_2"
+    #: The interface's name for the layer ``embed`` uses by default: ``embedding_layer``.
+    default_layer = _EmbeddingLayer()  # type: ignore[assignment]
 
     Params = FCNParams
 
     def _after_init(self) -> None:
-        # The interface's name for the layer embed() uses by default.
-        self.default_layer = self.embedding_layer
         # What the pipeline hands pretrain() before mission 1 (Segmenter.pretrain_on).
         if self.pretrain_objective == "none":
             self.pretrain_on = None
@@ -534,7 +547,7 @@ class FCNSegmenter(Configurable, Segmenter):
 
     # -- inference ----------------------------------------------------------
     def _check_layer(self, layer: str | None) -> str:
-        layer = self.embedding_layer if layer is None else layer
+        layer = self.default_layer if layer is None else layer
         if layer not in LAYER_STRIDES:
             raise UserError(
                 f"FCNSegmenter.embed: unknown layer {layer!r}; expected one of {', '.join(LAYER_NAMES)}"
