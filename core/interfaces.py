@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from novelmap.calibration import threshold_units
+
 if TYPE_CHECKING:
     from novelmap.windowed import WindowedRaster
 
@@ -183,7 +185,9 @@ class Segmenter(ABC):
     current weights (warm start) is the plugin's own parameter.
     """
 
-    #: Name of the default layer ``embed`` uses; estimators may ask for another.
+    #: Name of the layer ``embed`` uses by default (``layer=None``); estimators may ask
+    #: for another. A segmenter overrides it; one whose default is a parameter reads it
+    #: from there (the ``fcn``'s ``default_layer`` is its ``embedding_layer``).
     default_layer: str = "features"
 
     @abstractmethod
@@ -385,13 +389,11 @@ class MissionMemory:
         """The four arrays by field name, for ``numpy.savez``."""
         return {name: getattr(self, name) for name in self.FIELDS}
 
-    @staticmethod
-    def threshold_units(novelty: float, thresholds: tuple[float, float]) -> float:
-        """``(D - alpha) / (beta - alpha)``; with ``beta == alpha`` the scale is taken as 1
-        (so ``D - alpha``), as ``ipp`` does."""
-        alpha, beta = (float(t) for t in thresholds)
-        scale = beta - alpha if beta > alpha else 1.0
-        return (float(novelty) - alpha) / scale
+    #: ``threshold_units(novelty, (alpha, beta))``: ``(D - alpha) / (beta - alpha)``,
+    #: with ``beta == alpha`` the scale taken as 1 (so ``D - alpha``). The one
+    #: conversion (``novelmap.calibration.threshold_units``), for plugins too: ``ipp``
+    #: measures its novelty with it.
+    threshold_units = staticmethod(threshold_units)
 
 
 @dataclass(frozen=True, eq=False)
@@ -475,6 +477,11 @@ class AcquisitionTags:
     #: ``"control"`` for a rule blind to every signal (random selection), so that
     #: summaries can tell rule from chance; else ``None``.
     role: str | None = None
+    #: The rule values each cell on its own (:meth:`AcquisitionRule.cell_values`),
+    #: so a planner that sees the whole map can plan on that value
+    #: (``missions.plan_on: acquisition``). Rules that value a batch as a whole
+    #: (core-set, BADGE) have no value per cell.
+    cell_values: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -539,10 +546,17 @@ class AcquisitionRule(ABC):
     ) -> Sequence[int]:
         """Indices of the ``budget`` candidates to annotate."""
 
+    def cell_values(self, candidates: Candidates, *, rng: np.random.Generator) -> np.ndarray:
+        """What annotating each candidate is worth, one float per cell in the order of
+        ``candidates.cells`` (higher is worth more; NaN where unknown). Only rules
+        tagged ``cell_values=True`` have it; the loop asks it only with a model."""
+        raise NotImplementedError(f"{type(self).__name__} has no value per cell")
+
 
 @dataclass(frozen=True)
 class PluginKind:
-    """One kind of plugin: the one place that names it (registry, config, CLI use this)."""
+    """One kind of plugin: the one place that names it (the registry, the config, the
+    CLI and the conformance kit read ``PLUGIN_KINDS``; ``plugin_kind`` looks one up)."""
 
     #: As the registry, the config's section and ``novelmap plugins --kind`` say it.
     name: str
@@ -560,3 +574,12 @@ PLUGIN_KINDS: tuple[PluginKind, ...] = (
     PluginKind("acquisition", AcquisitionRule, "novelmap_register_acquisition"),
 )
 KINDS: tuple[str, ...] = tuple(k.name for k in PLUGIN_KINDS)
+
+
+def plugin_kind(name: str) -> PluginKind:
+    """The entry of ``PLUGIN_KINDS`` called ``name``; a ``ValueError`` listing ``KINDS``
+    for any other name."""
+    for kind in PLUGIN_KINDS:
+        if kind.name == name:
+            return kind
+    raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {name!r}")

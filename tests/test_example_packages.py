@@ -37,8 +37,8 @@ def examples_env(tmp_path_factory) -> tuple[dict[str, str], object]:
 @pytest.mark.parametrize(
     "package, tests",
     # One test per conformance check of the example's kind; novelmap-kcenter adds
-    # 3 worked by hand to the 6 acquisition checks.
-    [("novelmap-mahalanobis", 7), ("novelmap-gradient", 11), ("novelmap-kcenter", 9)],
+    # 3 worked by hand to the 7 acquisition checks.
+    [("novelmap-mahalanobis", 7), ("novelmap-gradient", 11), ("novelmap-kcenter", 10)],
 )
 def test_each_example_passes_the_conformance_kit_through_its_entry_point(
     examples_env, package, tests

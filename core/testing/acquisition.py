@@ -127,6 +127,27 @@ def check_does_not_write_inputs(plugin: PluginUnderTest) -> None:
     assert first == second, f"a second call on the same rule picked {second}, the first {first}"
 
 
+def check_cell_values(plugin: PluginUnderTest) -> None:
+    """A rule tagged ``cell_values`` gives one float per candidate (finite or NaN), the
+    same for the same rng; a rule without the tag is not asked."""
+    rule = plugin.build()
+    if not rule.tags.cell_values:
+        return
+    values = [
+        np.asarray(rule.cell_values(toy_candidates(), rng=np.random.default_rng(7)))
+        for _ in range(2)
+    ]
+    first = values[0]
+    assert first.shape == (N_CANDIDATES,), (
+        f"cell_values returned shape {first.shape} for {N_CANDIDATES} candidates"
+    )
+    assert np.issubdtype(first.dtype, np.floating), f"cell_values returned dtype {first.dtype}"
+    assert not np.isinf(first).any(), "cell_values returned an infinite value"
+    assert np.array_equal(first, values[1], equal_nan=True), (
+        "the same rng seed gave other cell_values"
+    )
+
+
 CHECKS: tuple[Check, ...] = checks_of(
     "acquisition",
     check_tags,
@@ -134,5 +155,6 @@ CHECKS: tuple[Check, ...] = checks_of(
     check_same_rng_same_selection,
     check_without_model,
     check_does_not_write_inputs,
+    check_cell_values,
     check_get_params,
 )

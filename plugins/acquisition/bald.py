@@ -106,12 +106,16 @@ class BALD(Configurable, AcquisitionRule):
     """The ``budget`` cells of highest mean MC-dropout mutual information (module docstring)."""
 
     Params = BALDParams
-    tags = AcquisitionTags(needs_model=True)
+    tags = AcquisitionTags(needs_model=True, cell_values=True)
 
     def select(self, candidates: Candidates, budget: int, *, rng: np.random.Generator) -> list[int]:
         fallback = without_model(candidates, budget)
         if fallback is not None:
             return fallback
+        return top_scores(self.cell_values(candidates, rng=rng), budget)
+
+    def cell_values(self, candidates: Candidates, *, rng: np.random.Generator) -> np.ndarray:
+        """Each candidate's mean MC-dropout mutual information, in nats."""
         segmenter = candidates.segmenter
         if not has_stochastic_passes(segmenter):
             raise UserError(
@@ -123,10 +127,9 @@ class BALD(Configurable, AcquisitionRule):
         # All samples are held at once without running moments: fewer cells per call.
         moments = callable(getattr(segmenter, "predict_proba_moments", None))
         size = BATCH_CELLS if moments else max(1, BATCH_CELLS // self.samples)
-        scores = per_cell(
+        return per_cell(
             candidates.read_images,
             candidates.cells,
             lambda images: cell_mutual_information(segmenter, images, self.samples, seed),
             size,
         )
-        return top_scores(scores, budget)

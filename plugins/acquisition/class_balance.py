@@ -104,12 +104,26 @@ class ClassBalance(Configurable, AcquisitionRule):
     """Greedy picks of the cells predicted to hold the pool's rarest classes (module docstring)."""
 
     Params = ClassBalanceParams
-    tags = AcquisitionTags(needs_model=True)
+    tags = AcquisitionTags(needs_model=True, cell_values=True)
 
     def select(self, candidates: Candidates, budget: int, *, rng: np.random.Generator) -> list[int]:
         fallback = without_model(candidates, budget)
         if fallback is not None:
             return fallback
+        pred, pool = self._counts(candidates)
+        return sorted(balanced_pick(pred, pool, budget, self.smoothing))
+
+    def cell_values(self, candidates: Candidates, *, rng: np.random.Generator) -> np.ndarray:
+        """Each candidate's score before any pick: ``sum_k share_k(c) * w_k`` on the pool
+        as it is (the greedy's first step, module docstring)."""
+        pred, pool = self._counts(candidates)
+        pred = pred.astype(np.float64)
+        sizes = pred.sum(axis=1, keepdims=True)
+        shares = np.divide(pred, sizes, out=np.zeros_like(pred), where=sizes > 0)
+        return shares @ balance_weights(pool, self.smoothing)
+
+    def _counts(self, candidates: Candidates) -> tuple[np.ndarray, np.ndarray]:
+        """The candidates' predicted pixels per class ``(n, K)`` and the pool's ``(K,)``."""
         segmenter = candidates.segmenter
 
         def counts(images: np.ndarray) -> np.ndarray:
@@ -130,4 +144,4 @@ class ClassBalance(Configurable, AcquisitionRule):
             pool = class_pixel_counts(
                 candidates.pool_labels(), candidates.n_classes, candidates.ignore_index
             )
-        return sorted(balanced_pick(pred, pool, budget, self.smoothing))
+        return pred, pool

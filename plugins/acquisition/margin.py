@@ -43,16 +43,20 @@ def mean_margin_score(probs: np.ndarray) -> np.ndarray:
 class SmallestMargin(Configurable, AcquisitionRule):
     """The ``budget`` cells of highest mean ``1 - margin`` (module docstring)."""
 
-    tags = AcquisitionTags(needs_model=True)
+    tags = AcquisitionTags(needs_model=True, cell_values=True)
 
     def select(self, candidates: Candidates, budget: int, *, rng: np.random.Generator) -> list[int]:
         fallback = without_model(candidates, budget)
         if fallback is not None:
             return fallback
+        return top_scores(self.cell_values(candidates, rng=rng), budget)
+
+    def cell_values(self, candidates: Candidates, *, rng: np.random.Generator) -> np.ndarray:
+        """Each candidate's mean ``1 - margin``."""
         segmenter = candidates.segmenter
 
         def scores(images: np.ndarray) -> np.ndarray:
             probs = segmenter.predict_proba(images)
             return mean_margin_score(checked_proba(probs, images, "margin acquisition"))
 
-        return top_scores(per_cell(candidates.read_images, candidates.cells, scores), budget)
+        return per_cell(candidates.read_images, candidates.cells, scores)
