@@ -18,7 +18,9 @@
 
 Ownership: novelmap writes only into a directory that is new, empty or
 carries its marker, and deletes (``--fresh``) only the entries it writes, so
-no file of the user's is ever touched.
+no file of the user's is ever touched. :class:`OwnedDirectory` is that claim
+and the lock, for run directories and the planner service's state directory
+alike.
 
 Commit point: a mission writes everything under ``missions/NNN/`` first, then
 rewrites ``metrics.jsonl`` whole and atomically with its record. The rename
@@ -40,7 +42,7 @@ import zipfile
 import zlib
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Self, TextIO
 
 import numpy as np
 import yaml
@@ -182,12 +184,69 @@ def _crash_point(where: str, mission: int) -> None:
         os.killpg(os.getpgrp(), signal.SIGKILL)
 
 
-class RunStore:
-    """Reads and writes one run directory; the only code that knows its layout."""
+class OwnedDirectory:
+    """A directory novelmap writes into only if it is new, empty or marked as its own,
+    held by one process at a time (``novelmap.dirlock``).
+
+    A kind of directory sets the class attributes: ``MARKER`` (the file written
+    first, that makes the directory novelmap's), ``NOUN`` (what it is called in
+    messages), ``OPTION`` (the command-line option that chooses another) and
+    ``LOCK_REMEDY`` (what to do when another process holds it).
+    """
+
+    MARKER: str = MARKER
+    NOUN: str = "run directory"
+    OPTION: str = "--out"
+    LOCK_REMEDY: str = "wait for it to finish, or use another --out"
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
-        self._lock = DirectoryLock(self.root, "wait for it to finish, or use another --out")
+        self._lock = DirectoryLock(self.root, self.LOCK_REMEDY)
+
+    @property
+    def is_owned(self) -> bool:
+        """Whether novelmap created this directory (its marker is there)."""
+        return (self.root / self.MARKER).is_file()
+
+    def check_claimable(self) -> None:
+        """Refuse, before anything is written, a path novelmap may not write into."""
+        if self.root.exists() and not self.root.is_dir():
+            raise UserError(f"{self.root}: exists and is not a directory")
+        if self.root.is_dir() and not self.is_owned and any(self.root.iterdir()):
+            raise UserError(
+                f"{self.root}: not a novelmap {self.NOUN} (no {self.MARKER} marker) and not "
+                f"empty; novelmap writes only into new, empty or its own {self.NOUN}s: choose "
+                f"another {self.OPTION}"
+            )
+
+    def claim(self) -> None:
+        """Create the directory (or adopt an empty one) and write the marker first."""
+        self.check_claimable()
+        self.root.mkdir(parents=True, exist_ok=True)
+        if not self.is_owned:
+            from novelmap import __version__
+
+            write_json(self.root / self.MARKER, {"novelmap_version": __version__})
+
+    def lock(self) -> None:
+        """Hold the directory for this process; a second one is refused in one line
+        (see ``novelmap.dirlock``: a killed holder's lock is taken over)."""
+        self._lock.acquire()
+
+    def unlock(self) -> None:
+        self._lock.release()
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[Self]:
+        self.lock()
+        try:
+            yield self
+        finally:
+            self.unlock()
+
+
+class RunStore(OwnedDirectory):
+    """Reads and writes one run directory; the only code that knows its layout."""
 
     def damaged(self, name: str | Path, problem: str) -> DamagedRunError:
         """The error for a file ``name`` of this run that does not read back."""
@@ -203,47 +262,10 @@ class RunStore:
             "never writes or deletes through links: remove the link, or choose another --out"
         )
 
-    # -- ownership ------------------------------------------------------------
     @property
     def is_run(self) -> bool:
-        """Whether novelmap created this directory (its marker is there)."""
-        return (self.root / MARKER).is_file()
-
-    def check_claimable(self) -> None:
-        """Refuse, before anything is written, a path novelmap may not write into."""
-        if self.root.exists() and not self.root.is_dir():
-            raise UserError(f"{self.root}: exists and is not a directory")
-        if self.root.is_dir() and not self.is_run and any(self.root.iterdir()):
-            raise UserError(
-                f"{self.root}: not a novelmap run directory (no {MARKER} marker) and not empty; "
-                "novelmap writes only into new, empty or its own run directories: choose another --out"
-            )
-
-    def claim(self) -> None:
-        """Create the directory (or adopt an empty one) and write the marker."""
-        self.check_claimable()
-        self.root.mkdir(parents=True, exist_ok=True)
-        if not self.is_run:
-            from novelmap import __version__
-
-            write_json(self.root / MARKER, {"novelmap_version": __version__})
-
-    # -- the lock -----------------------------------------------------------------
-    def lock(self) -> None:
-        """Hold the run directory for this process; a second one is refused in one line
-        (see ``novelmap.dirlock``: a killed holder's lock is taken over)."""
-        self._lock.acquire()
-
-    def unlock(self) -> None:
-        self._lock.release()
-
-    @contextlib.contextmanager
-    def locked(self) -> Iterator[RunStore]:
-        self.lock()
-        try:
-            yield self
-        finally:
-            self.unlock()
+        """Whether novelmap created this run directory (its marker is there)."""
+        return self.is_owned
 
     # -- status -----------------------------------------------------------------
     @property
@@ -306,17 +328,31 @@ class RunStore:
         write_json(self.root / RUN_JSON, info)
 
     def clear(self) -> None:
-        """Remove what novelmap wrote here (``--fresh``); the user's own files stay."""
+        """Remove what novelmap wrote here (``--fresh``); the user's own files stay, and
+        a link at one of novelmap's names goes without what it points to."""
         if not self.is_run:
             raise UserError(
                 f"{self.root}: not a novelmap run directory; --fresh deletes only those"
             )
-        for _, d in self._mission_dirs():  # a planted link is refused before anything goes
-            remove_owned(d / STATE, STATE_FILES)
-            remove_owned(d, MISSION_FILES)
-            remove_empty(d / STATE)
-            remove_empty(d)
-        remove_empty(self.root / MISSIONS)
+        # A link at a name novelmap writes is removed itself, never followed: what it
+        # points to is the user's.
+        missions = self.root / MISSIONS
+        if missions.is_symlink():
+            missions.unlink()
+        elif missions.is_dir():
+            for d in sorted(missions.iterdir()):
+                if not (len(d.name) == 3 and d.name.isdigit()):
+                    continue
+                if d.is_symlink():
+                    d.unlink()
+                    continue
+                if (d / STATE).is_symlink():
+                    (d / STATE).unlink()
+                remove_owned(d / STATE, STATE_FILES)
+                remove_owned(d, MISSION_FILES)
+                remove_empty(d / STATE)
+                remove_empty(d)
+            remove_empty(missions)
         remove_owned(self.root, tuple(name for name in OWNED if name != MISSIONS))
 
     def finish(self, status: str = "complete") -> None:

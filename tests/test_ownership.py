@@ -146,10 +146,12 @@ def test_a_planted_link_is_refused_and_nothing_behind_it_is_touched(
     assert rc == 2 and len(lines) == 1 and lines[0].startswith(PREFIX), lines
     assert f"run/{link}: a symbolic link" in lines[0] and "never writes or deletes" in lines[0]
     assert sh.diff(before, sh.snapshot(tmp_path)) == []
-    # --fresh refuses it the same way, before it removes anything.
+    # --fresh starts over: it removes the link itself, never what it points to.
+    outside_before = sh.snapshot(outside)
     rc, lines = _main(["run", "cfg.yaml", "--out", "run", "--fresh", "-q"], capsys)
-    assert rc == 2 and "a symbolic link" in lines[0], lines
-    assert sh.diff(before, sh.snapshot(tmp_path)) == []
+    assert rc == 0, lines
+    assert not (run / link).is_symlink() and (run / link).is_dir()
+    assert sh.snapshot(outside) == outside_before
 
 
 def test_fresh_leaves_a_users_files_inside_the_missions_folder(
