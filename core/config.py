@@ -130,6 +130,13 @@ class MissionsConfig(_Strict):
         description="annotate at most this many of a mission's candidate cells, 1 to 100000, "
         "chosen by the acquisition rule (the `acquisition` section); default: all",
     )
+    plan_on: Literal["novelty", "acquisition"] = Field(
+        "novelty",
+        description="what a planner that sees the whole map (the oracle) plans on: "
+        "'novelty' (every cell's novelty) or 'acquisition' (the acquisition rule's value of "
+        "every survey cell not yet annotated, from mission 2 on; a rule with a value per cell: "
+        "entropy, margin, bald, class_balance)",
+    )
     candidates: Literal["flown", "survey"] = Field(
         "flown",
         description="cells annotation chooses from: 'flown' (the mission's new cells) or "

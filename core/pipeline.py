@@ -34,7 +34,7 @@ import numpy as np
 
 import novelmap
 from novelmap.annotation import select_for_annotation
-from novelmap.calibration import novelty_thresholds
+from novelmap.calibration import novelty_thresholds, threshold_units
 from novelmap.config import PipelineConfig, load_config
 from novelmap.errors import PluginError, UserError
 from novelmap.evaluation import evaluate_map
@@ -174,6 +174,26 @@ def load_world(config: PipelineConfig, registry: Registry, plan: RunPlan) -> Wor
     return world
 
 
+def check_plan_on_acquisition(config: PipelineConfig, planner, tags) -> None:
+    """``missions.plan_on: acquisition`` needs a rule that values each cell and a planner
+    that plans on a map of every cell; one line each, before anything is written."""
+    problems = []
+    if not tags.cell_values:
+        problems.append(
+            f"missions.plan_on: acquisition: the acquisition rule {config.acquisition.name!r} "
+            "values a batch, not each cell (AcquisitionTags.cell_values is false); choose "
+            "entropy, margin, bald or class_balance, or plan_on: novelty"
+        )
+    if not getattr(planner, "uses_map_novelty", False):
+        problems.append(
+            f"missions.plan_on: acquisition: the planner {config.planner.name!r} plans on what "
+            "it observes, not on a map of every cell; only such planners (the oracle) can plan "
+            "on the rule's value"
+        )
+    if problems:
+        raise UserError(*problems)
+
+
 class MissionLoop:
     """Holds the run's components and carries the labelled pool from mission to mission.
 
@@ -210,6 +230,8 @@ class MissionLoop:
         self.planner = self._build(registry, "planner", config.planner)
         self.bootstrap = self._build(registry, "planner", None, config.missions.bootstrap_planner)
         self.acquisition = self._build(registry, "acquisition", config.acquisition)
+        if config.missions.plan_on == "acquisition":
+            check_plan_on_acquisition(config, self.planner, self.acquisition.tags)
         self.pool_cells: list[Cell] = []
         self.thresholds: tuple[float, float] | None = None
         self.cell_novelty: np.ndarray | None = None
@@ -333,11 +355,67 @@ class MissionLoop:
             energy=cfg.missions.energy if energy is None else energy,
             mission=mission,
             thresholds=self.thresholds,
-            cell_novelty=self.cell_novelty if planner.uses_map_novelty else None,
+            cell_novelty=self.planning_map(mission) if planner.uses_map_novelty else None,
             rng=derive_rng(cfg.seed, mission, "planner"),
             memory=self.mission_memory(),
         )
         return MissionPlan(planner, planner_name, self.label(planner), spec)
+
+    def planning_map(self, mission: int) -> np.ndarray | None:
+        """What a planner that sees the whole map plans on in ``mission``: every cell's
+        novelty, or with ``missions.plan_on: acquisition`` and a model, the rule's
+        value of every cell not yet annotated (``AcquisitionRule.cell_values``; NaN
+        on the pool's cells, which are worth nothing more)."""
+        if self.config.missions.plan_on == "novelty" or self.thresholds is None:
+            return self.cell_novelty
+        grid, annotated = self.grid, self._annotated()
+        cells = [c for c in grid.cells() if not annotated[c]]
+        values = np.full(grid.shape, np.nan)
+        if not cells:
+            return values
+        candidates = self.candidates_from_map(cells, mission)
+        label = self.label(self.acquisition)
+        with guard(label, "cell_values()"):
+            found = np.asarray(
+                self.acquisition.cell_values(
+                    candidates, rng=derive_rng(self.config.seed, mission, "value")
+                ),
+                dtype=np.float64,
+            )
+        if found.shape != (len(cells),):
+            raise PluginError(
+                f"cell_values() returned shape {found.shape} for {len(cells)} cells", label
+            )
+        rows, cols = zip(*cells, strict=True)
+        values[list(rows), list(cols)] = np.where(np.isinf(found), np.nan, found)
+        return values
+
+    def candidates_from_map(self, cells: list[Cell], mission: int) -> Candidates:
+        """``cells`` as the rule sees them when it values the map before ``mission``:
+        their novelty on the current map in threshold units (NaN where none), the
+        pool and the model."""
+        novelty = np.full(len(cells), np.nan)
+        if self.cell_novelty is not None:
+            novelty = np.array(
+                [threshold_units(self.cell_novelty[c], self.thresholds) for c in cells]
+            )
+        novelty.flags.writeable = False
+        survey, grid, world = self.world.survey, self.grid, self.world
+        pool_cells = tuple(self.pool_cells)
+        return Candidates(
+            cells=tuple(Cell(int(r), int(c)) for r, c in cells),
+            novelty=novelty,
+            pool_cells=pool_cells,
+            segmenter=self.segmenter,
+            n_classes=world.n_classes,
+            ignore_index=world.ignore_index,
+            grid_shape=grid.shape,
+            mission=mission,
+            read_images=lambda which: grid.stack_images(survey, list(which)),
+            read_pool_labels=lambda: grid.stack_labels(
+                survey, list(pool_cells), world.ignore_index
+            ),
+        )
 
     def mission_memory(self) -> MissionMemory:
         """A read-only copy of the memory, the pool's cells as ``annotated``: what planners get."""

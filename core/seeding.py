@@ -17,6 +17,7 @@ PURPOSES = {
     "world": 4,
     "bootstrap": 5,
     "acquisition": 6,
+    "value": 7,
 }
 
 
