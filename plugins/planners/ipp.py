@@ -19,9 +19,13 @@ acquisition candidates are measured with.
 
 One step at cell ``x_t`` with mean novelty ``D_t`` and heatmap gradient ``g``:
 
-1. ``D(x_t) <- D_t``; cells not yet seen keep ``initial_novelty`` (default
-   0.5, halfway between alpha and beta: an unknown cell is more promising than
-   a familiar one, less than a confirmed novel one). ``phi`` is rebuilt.
+1. ``D(x_t) <- D_t``; cells not yet seen keep their prior: ``initial_novelty``
+   (default 0.5, halfway between alpha and beta: an unknown cell is more
+   promising than a familiar one, less than a confirmed novel one), raised
+   by the mission memory where ``memory_prior`` is on (the default; below).
+   A reading that is not finite (NaN, +inf or -inf) counts as no reading:
+   the cell keeps its prior (``initial_novelty``, or with the memory the
+   prior built from earlier missions). ``phi`` is rebuilt.
 2. ``phi_hat <- phi``, then by regime:
 
    * low (``D_t <= alpha``): unchanged;
@@ -47,7 +51,9 @@ What persists: the planner itself keeps nothing across missions (its
 ``state_dict`` is empty); what earlier missions left is handed in by the
 pipeline as ``spec.memory`` (``MissionMemory``), and ipp uses it in two ways,
 each a parameter (both on by default; with both off, or without a memory,
-ipp flies exactly as the paper's algorithm, bit for bit):
+ipp flies bit for bit as memory-less ipp did, which is the paper's algorithm
+with the deviations documented here: threshold units, the border penalty,
+the forward penalty's trigger, the routes of step 4):
 
 * ``memory_annotated``: the cells already annotated (in the labelled pool)
   count as visited from the mission's first step: they carry the visited
@@ -82,9 +88,12 @@ ipp flies exactly as the paper's algorithm, bit for bit):
 
 The prior shapes preferences only: every move is still an affordable
 neighbour (the route is to a reachable cell, so every step of it is
-affordable), and the way home is unchanged. Within a mission the visited
-penalty still matters: it raises visited cells in the smoothed field and on
-the way home.
+affordable), and the way home is unchanged. The visited penalty raises
+visited cells (this mission's, and with ``memory_annotated`` the pool's) in
+the field and, in the high regime, in the smoothed field around them; step 4
+already excludes visited neighbours, so the penalty changes a choice only
+through the smoothing. (In 150 missions without a reading above beta it
+never changed a path.)
 
 The border penalty is a simulation aid (as in the paper): it ramps linearly
 from ``border_penalty`` on the outermost ring of cells to 0 at
@@ -302,7 +311,10 @@ class IPPParams(BaseModel):
         0.5, description="novelty assumed for cells not yet seen, in threshold units"
     )
     visited_penalty: float = Field(
-        1.0, ge=0.0, description="potential added to cells already visited in this mission"
+        1.0,
+        ge=0.0,
+        description="potential added to visited cells: this mission's, and with "
+        "memory_annotated the cells annotated in earlier missions",
     )
     border_penalty: float = Field(
         0.5, ge=0.0, description="potential added to the outermost ring of cells"
@@ -398,7 +410,9 @@ class IPPPlanner(Configurable, GridPlanner):
         self.phi_ = self.phi_hat_ = None
 
     def _units(self, novelty: float, cell: Cell) -> float:
-        """Novelty in threshold units; a NaN reading counts as an unseen cell (its prior)."""
+        """Novelty in threshold units; a reading that is not finite (NaN, +inf, -inf)
+        counts as no reading: the cell keeps its prior (``initial_novelty``, or the
+        memory's prior where ``memory_prior`` is on)."""
         if not np.isfinite(novelty):
             return float(self.prior_[cell])
         return MissionMemory.threshold_units(novelty, self.thresholds_)
