@@ -316,6 +316,39 @@ def test_bad_requests_get_one_line_json_errors(site, server):
         _refused(client.get("/no/such/route"), 404, "no such route")
 
 
+def test_the_documented_body_limits_hold_on_the_real_server(site, server):
+    """``novelmap serve`` as started: JSON bodies up to 1 MiB, image bodies more (docs/serve.md)."""
+    mib = 2**20
+    with server.client() as client:
+        sid = _ok(client.post("/sessions"), 201)["session"]
+        end = f"/sessions/{sid}/missions/1/end"
+        json_headers = {"content-type": "application/json"}
+        before = _ok(client.get(f"/sessions/{sid}"))
+        over = b'{"abort": true}'.ljust(mib + 1)
+        _refused(
+            client.post(end, content=over, headers=json_headers),
+            413,
+            f"POST {end}: the body is 1048577 bytes (Content-Length)",
+            "JSON request bodies are at most 1 MiB (1048576 bytes)",
+        )
+        _refused(
+            client.post(end, content=iter([over[:mib], over[mib:]]), headers=json_headers),
+            413,
+            f"POST {end}: the body is over 1 MiB (1048576 bytes)",
+        )
+        # At the limit it is read (and refused for what it says: there is no mission 1).
+        _refused(client.post(end, content=over[:mib], headers=json_headers), 404, "no mission 1")
+        # An image route reads a 2 MiB body (and refuses it for what it is).
+        junk = b"\x93NUMPY" + bytes(2 * mib)
+        _refused(
+            client.post(f"/sessions/{sid}/missions/1/images", content=junk),
+            404,
+            "no mission 1",
+        )
+        _refused(client.put(f"/sessions/{sid}/labels/0/0", content=junk), 400, "not a readable")
+        assert _ok(client.get(f"/sessions/{sid}")) == before
+
+
 def test_a_second_service_on_the_same_state_is_refused(site, server):
     cmd = [sys.executable, "-m", "novelmap", "serve", str(site["config"]), "--port", "0"]
     out = subprocess.run(

@@ -62,8 +62,9 @@ class TestPlugins:
 
 
 @contextlib.contextmanager
-def thread_server(tmp_path, **changes):
-    """The service of a tiny config with this file's plugins, on 127.0.0.1 in a thread."""
+def thread_server(tmp_path, limits=None, **changes):
+    """The service of a tiny config with this file's plugins, on 127.0.0.1 in a thread
+    (``limits``: its ``Limits``, by default the documented ones)."""
     pm, provided = make_plugin_manager(autoload=False)
     pm.register(TestPlugins(), name="serve-test")
     config = {
@@ -74,7 +75,9 @@ def thread_server(tmp_path, **changes):
         "output": {"dir": str(tmp_path / "run")},
         **changes,
     }
-    service, store = prepare(config, state=tmp_path / "state", registry=Registry(pm, provided))
+    service, store = prepare(
+        config, state=tmp_path / "state", registry=Registry(pm, provided), limits=limits
+    )
     sock = bind("127.0.0.1", 0)
     server = uvicorn.Server(
         uvicorn.Config(create_app(service), log_level="critical", lifespan="off")

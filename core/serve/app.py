@@ -4,15 +4,24 @@ Every error is ``{"error": "one line"}``: 400 (a body that does not decode),
 404 (unknown session, mission or route), 409 (the request does not fit the
 session's state: a mission still open, an image after the mission ended,
 labels for a cell that was not collected, a retrain running), 413 (a body over
-``MAX_BODY``), 415 (a body in no known format), 422 (a body or parameter that
-decodes but is wrong: an image of the wrong shape, labels outside the class
-ids, a home outside the grid); 500 when a plugin broke its contract or
+its route's limit, or one whose header says it decodes to more than
+``Limits.decoded``), 415 (a body in no known format), 422 (a body or parameter
+that decodes but is wrong: an image of the wrong shape, labels outside the
+class ids, a home outside the grid); 500 when a plugin broke its contract or
 novelmap has a bug (the traceback goes to the server's log, never to the client).
+
+Every request's body is counted while it arrives (:class:`BodyLimit`, before
+any route or parser sees it): image and label routes (``UPLOAD_ROUTES``) take
+``Limits.upload`` bytes, every other route ``Limits.json``. A
+``Content-Length`` over the limit is answered 413 before a byte of the body
+is read; a body (chunked, say) that passes the limit is answered 413 the
+moment it does, and nothing beyond the limit is ever held.
 """
 
 from __future__ import annotations
 
 import contextlib
+import re
 import sys
 import traceback
 from collections.abc import AsyncIterator, Callable
@@ -24,16 +33,24 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import novelmap
 from novelmap.errors import DamagedRunError, PluginError, UserError
 from novelmap.plugin_checks import one_line
-from novelmap.serve.codec import decode_array, decode_label_bundle
+from novelmap.serve.codec import (
+    Limits,
+    decode_label_bundle,
+    decode_labels,
+    labels_expected,
+    size_text,
+)
 from novelmap.serve.errors import ApiError
 from novelmap.serve.sessions import Service
 
-#: Largest request body accepted, in bytes.
-MAX_BODY = 256 * 2**20
+#: The routes whose bodies are images or labels (``Limits.upload``); every other
+#: route, an unknown one included, takes ``Limits.json``.
+UPLOAD_ROUTES = re.compile(r"^/sessions/[^/]+/(missions/[^/]+/images|labels(/[^/]+/[^/]+)?)/?$")
 
 
 class MissionRequest(BaseModel):
@@ -70,17 +87,127 @@ def _validation_line(exc: RequestValidationError) -> str:
     return f"{loc}: {first.get('msg', 'invalid')}{more}"
 
 
+class BodyTooLarge(Exception):
+    """Raised to the app from ``receive`` once a body passed its limit (the 413 is sent)."""
+
+
+class BodyLimit:
+    """ASGI middleware: a request body over its route's limit is answered 413, counted as
+    it arrives (``Content-Length`` first), so no body is ever held beyond the limit.
+
+    An image or labels body (``UPLOAD_ROUTES``) streams to the route, which
+    gets :class:`BodyTooLarge` from ``receive`` once the 413 is sent (and whose
+    own answer is then dropped). Any other request's body (``Limits.json`` at
+    most, 1 MiB by default) is read before the route runs, so a route that never reads its body is
+    limited too and no route acts on a request that is then refused.
+    """
+
+    def __init__(self, app: ASGIApp, limits: Limits) -> None:
+        self.app, self.limits = app, limits
+
+    def limit(self, path: str) -> tuple[int, str, bool]:
+        """The limit of ``path``'s bodies, what they are called, and whether they stream."""
+        if UPLOAD_ROUTES.match(path):
+            return self.limits.upload, "image and label bodies", True
+        return self.limits.json, "JSON request bodies", False
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit, kind, streams = self.limit(scope["path"])
+        where = f"{scope['method']} {scope['path'][:120]}"
+        declared = _content_length(scope)
+        if declared is not None and declared > limit:
+            line = f"{where}: the body is {declared} bytes (Content-Length); {kind} are at most"
+            await _refuse(send, f"{line} {size_text(limit)}")
+            return
+        over = f"{where}: the body is over {size_text(limit)}, the limit of {kind}"
+        if not streams:
+            await self._read_first(scope, receive, send, limit, over)
+            return
+        received, refused, started = 0, False, False
+
+        async def counted() -> Message:
+            nonlocal received, refused
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > limit:
+                    if not started:
+                        refused = True
+                        await _refuse(send, over)
+                    raise BodyTooLarge
+            return message
+
+        async def answer(message: Message) -> None:
+            nonlocal started
+            if refused:
+                return  # the 413 was the answer
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counted, answer)
+        except BodyTooLarge:
+            if not refused:
+                raise
+
+    async def _read_first(
+        self, scope: Scope, receive: Receive, send: Send, limit: int, over: str
+    ) -> None:
+        """Read the whole body (at most ``limit`` bytes) and only then run the app on it."""
+        chunks: list[bytes] = []
+        received, more = 0, True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                return  # the client went away: there is no one to answer
+            chunk = message.get("body", b"")
+            received += len(chunk)
+            if received > limit:
+                await _refuse(send, over)
+                return
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        whole: Message | None = {"type": "http.request", "body": b"".join(chunks)}
+
+        async def replay() -> Message:
+            nonlocal whole
+            if whole is not None:
+                message, whole = whole, None
+                return message
+            return await receive()  # after the body: a disconnect, when it comes
+
+        await self.app(scope, replay, send)
+
+
+def _content_length(scope: Scope) -> int | None:
+    for name, value in scope["headers"]:
+        if name == b"content-length":
+            return int(value) if value.isdigit() else None
+    return None
+
+
+async def _refuse(send: Send, line: str) -> None:
+    body = JSONResponse({"error": one_line(line, 500)}, status_code=413).body
+    await send(
+        {
+            "type": "http.response.start",
+            "status": 413,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})
+
+
 async def _body(request: Request) -> bytes:
-    declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > MAX_BODY:
-        raise ApiError(413, f"the body is {int(declared)} bytes; at most {MAX_BODY} are accepted")
-    chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > MAX_BODY:
-            raise ApiError(413, f"the body is over {MAX_BODY} bytes")
-        chunks.append(chunk)
-    return b"".join(chunks)
+    """The request's body; ``BodyLimit`` has bounded it while it arrived."""
+    return b"".join([chunk async for chunk in request.stream()])
 
 
 def create_app(service: Service, on_startup: Callable[[], None] | None = None) -> FastAPI:
@@ -100,6 +227,11 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
         lifespan=lifespan,
     )
     app.state.service = service
+    app.add_middleware(BodyLimit, limits=service.limits)
+    grid = service.grid
+    label_shapes = labels_expected(
+        grid.cell_size, grid.margin, grid.rows * grid.cols, service.limits.decoded
+    )
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -188,14 +320,21 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
     @app.put("/sessions/{sid}/labels/{row}/{col}")
     async def put_cell_labels(sid: str, row: int, col: int, request: Request) -> dict[str, Any]:
         session = service.session(sid)
-        array = decode_array(await _body(request), f"labels of cell {[row, col]}")
-        return await run_in_threadpool(session.put_labels, {(row, col): array})
+        data = await _body(request)
+
+        def put() -> dict[str, Any]:
+            array = decode_labels(data, f"labels of cell {[row, col]}", label_shapes)
+            return session.put_labels({(row, col): array})
+
+        return await run_in_threadpool(put)
 
     @app.post("/sessions/{sid}/labels")
     async def post_labels(sid: str, request: Request) -> dict[str, Any]:
         session = service.session(sid)
-        arrays = decode_label_bundle(await _body(request))
-        return await run_in_threadpool(session.put_labels, arrays)
+        data = await _body(request)
+        return await run_in_threadpool(
+            lambda: session.put_labels(decode_label_bundle(data, label_shapes))
+        )
 
     @app.post("/sessions/{sid}/retrain", status_code=202)
     def retrain(sid: str) -> dict[str, Any]:

@@ -1,7 +1,17 @@
-"""``novelmap serve``: the checks of ``novelmap run``, then the HTTP server on one socket."""
+"""``novelmap serve``: the checks of ``novelmap run``, then the HTTP server on one socket.
+
+Stopping (SIGTERM, SIGINT): uvicorn stops accepting and finishes the requests
+in flight; then the retrain worker is stopped and waited for
+(``Service.close``: a retrain stops at its next safe point, or commits if it
+gets there first), and only then is the state directory unlocked and the
+process allowed to exit, with code 0. A second SIGTERM or SIGINT while it
+waits ends the process at once (exit code 128 + the signal's number); the
+state stays consistent, since every commit is an atomic rename.
+"""
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import sys
@@ -17,6 +27,7 @@ from novelmap.pipeline import MissionLoop, load_world
 from novelmap.preflight import preflight
 from novelmap.progress import Progress
 from novelmap.registry import Registry, get_registry
+from novelmap.serve.codec import Limits
 from novelmap.serve.store import StateStore
 
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
@@ -58,12 +69,44 @@ def _stop(signum: int, frame: Any) -> None:
     raise Stopped
 
 
+def stop_background(service: Any) -> None:
+    """Stop the service's retrain worker and wait for it; in the main thread, a second
+    SIGINT or SIGTERM meanwhile ends the process at once (``os._exit(128 + signum)``)."""
+    handlers: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+
+        def at_once(signum: int, frame: Any) -> None:
+            print(
+                f"novelmap: {signal.Signals(signum).name} again: stopped at once; an unfinished "
+                "retrain runs again when the service is started on this state",
+                file=sys.stderr,
+                flush=True,
+            )
+            os._exit(128 + signum)
+
+        handlers = {sig: signal.signal(sig, at_once) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        sid = service.retraining()
+        if sid is not None:
+            print(
+                f"novelmap: stopping: waiting for the retrain of session {sid} to reach a safe "
+                "point (a second Ctrl-C or SIGTERM stops at once)",
+                file=sys.stderr,
+                flush=True,
+            )
+        service.close()
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+
+
 def prepare(
     config: Any,
     overrides: list[str] | tuple[str, ...] = (),
     state: str | Path | None = None,
     registry: Registry | None = None,
     before_claim: Callable[[], None] | None = None,
+    limits: Limits | None = None,
 ):
     """Everything before the server listens: config, pre-flight, state directory, world.
 
@@ -71,6 +114,7 @@ def prepare(
     (exit 2) or ``PluginError`` (exit 3) with nothing written on failure.
     ``before_claim`` runs once the config has passed its checks, before the
     state directory is created (``run_service`` binds its socket there).
+    ``limits``: the body and decoding limits (default ``Limits()``, docs/serve.md).
     """
     from novelmap.serve.sessions import Service
 
@@ -95,7 +139,7 @@ def prepare(
             # A plugin that cannot even be built is found now, not at the first session.
             MissionLoop(cfg, registry, None, Progress(0, enabled=False), plan, world=world)
             store.begin(cfg.to_dict(), cfg.config_hash(), novelmap.__version__)
-            service = Service(cfg, registry, plan, world, store)
+            service = Service(cfg, registry, plan, world, store, limits)
         except BaseException:
             store.unlock()
             raise
@@ -116,8 +160,12 @@ def run_service(
     registry: Registry | None = None,
     log_level: str = "warning",
     announce: Callable[[str], None] | None = None,
+    limits: Limits | None = None,
 ) -> None:
-    """Check, then serve until SIGINT/SIGTERM; sessions stay in the state directory."""
+    """Check, then serve until SIGINT/SIGTERM; sessions stay in the state directory.
+
+    Returns once the retrain worker has stopped (see the module's docstring).
+    """
     import uvicorn
 
     from novelmap.serve.app import create_app
@@ -125,7 +173,7 @@ def run_service(
     sockets: list[socket.socket] = []
     try:
         service, store = prepare(
-            config, overrides, state, registry, lambda: sockets.append(bind(host, port))
+            config, overrides, state, registry, lambda: sockets.append(bind(host, port)), limits
         )
     except BaseException:
         for sock in sockets:
@@ -164,6 +212,8 @@ def run_service(
             if main:
                 signal.signal(signal.SIGTERM, previous)
     finally:
-        service.close()
-        store.unlock()
-        sock.close()
+        try:
+            stop_background(service)  # never exit while the worker runs (torch aborts)
+        finally:
+            store.unlock()
+            sock.close()

@@ -15,7 +15,10 @@ the planners of the config) and drives it with the pipeline's own pieces:
   ``missions.annotation_budget`` ranked by what the drone observed) and the
   planners' ``state_dict``;
 * retrain: ``MissionLoop.learn`` (fit, refit, rescore, calibrate) in the
-  service's background thread.
+  service's background thread; :meth:`Service.close` (SIGTERM) stops it at its
+  next safe point (an epoch's end, a phase's start) and waits for it, so the
+  process never exits while it runs; what it did not commit is redone after a
+  restart.
 
 So a client that replays a world cell by cell flies exactly the path
 ``novelmap run`` flies. Every event is committed to the state directory
@@ -52,7 +55,7 @@ from novelmap.preflight import RunPlan
 from novelmap.progress import Progress
 from novelmap.registry import Registry
 from novelmap.results import json_safe
-from novelmap.serve.codec import check_labels, decode_image
+from novelmap.serve.codec import Limits, check_labels, decode_image
 from novelmap.serve.errors import ApiError
 from novelmap.serve.store import SESSION_ID, StateStore
 
@@ -63,6 +66,14 @@ OPEN = ("flying", "over", "failed")
 #: Retrain states; the first three block every change to the session.
 PENDING = ("queued", "training", "refitting")
 PHASES = {"training": "training", "refitting novelty": "refitting"}
+
+
+class Cancelled(BaseException):
+    """Raised in the retrain worker at a safe point once the service is stopping.
+
+    A ``BaseException``, so that the plugin guards (which turn an ``Exception``
+    into a ``PluginError``) let it through.
+    """
 
 
 def _cell(value: Any) -> Cell:
@@ -122,6 +133,7 @@ class Service:
         plan: RunPlan,
         world: World,
         store: StateStore,
+        limits: Limits | None = None,
     ) -> None:
         self.config, self.registry, self.plan, self.world, self.store = (
             config,
@@ -130,12 +142,15 @@ class Service:
             world,
             store,
         )
+        self.limits = limits or Limits()
         self.grid = plan.grid
         self.georef = Georef(world, self.grid)
         side = self.grid.cell_size + 2 * self.grid.margin
         self.image_shape = (side, side, world.survey.bands)
         self._lock = threading.Lock()
         self._jobs: queue.Queue[Session | None] = queue.Queue()
+        self._stopping = threading.Event()
+        self._running: Session | None = None
         # Read every session now: a damaged one is found before the server starts.
         self.sessions = {
             sid: Session(self, sid, store.read_session(sid)) for sid in store.session_ids()
@@ -207,15 +222,37 @@ class Service:
     def submit(self, session: Session) -> None:
         self._jobs.put(session)
 
+    def check_stop(self) -> None:
+        """A safe point of the retrain worker: raise :class:`Cancelled` once stopping."""
+        if self._stopping.is_set():
+            raise Cancelled
+
+    def retraining(self) -> str | None:
+        """The id of the session whose retrain runs now, if one does."""
+        running = self._running
+        return None if running is None else running.sid
+
     def _work(self) -> None:
         while True:
             session = self._jobs.get()
-            if session is None:
-                return
-            session.run_retrain()
+            if session is None or self._stopping.is_set():
+                return  # queued retrains stay queued in session.json: redone after a restart
+            self._running = session
+            try:
+                session.run_retrain()
+            finally:
+                self._running = None
 
-    def close(self) -> None:
+    def close(self, timeout: float | None = None) -> bool:
+        """Stop the retrain worker and wait for it (at most ``timeout`` seconds): a retrain
+        that runs stops at its next safe point, uncommitted (it is queued again when the
+        service starts on this state), or commits if it gets there first. True once the
+        worker has ended."""
+        self._stopping.set()
         self._jobs.put(None)
+        if self._worker is not threading.current_thread():
+            self._worker.join(timeout)
+        return not self._worker.is_alive()
 
 
 class Session:
@@ -474,7 +511,7 @@ class Session:
             m = self._mission(n)
             if m["state"] != "flying":
                 raise ApiError(409, self._not_flying(m))
-            image = decode_image(body, svc.image_shape)
+            image = decode_image(body, svc.image_shape, svc.limits.decoded)
             loop = self._runtime()
             flight, plan = self.flight, self.plan
             assert flight is not None and plan is not None
@@ -682,23 +719,47 @@ class Session:
         return self.retrain_status()
 
     def run_retrain(self) -> None:
-        """In the worker thread: the pipeline's post-flight steps, then the commit."""
+        """In the worker thread: the pipeline's post-flight steps, then the commit.
+
+        Once the service is stopping, the next safe point (the start of a phase,
+        the end of an epoch) cancels it: the live models are dropped and nothing
+        is written, so ``session.json`` still says ``queued`` and a restart redoes it.
+        """
+        check_stop = self.service.check_stop
         try:
-            with self.lock:
-                status = dict(self.data["retrain"])
-                if status["state"] not in PENDING:
-                    return
-                loop = self._runtime()
-                pool = self._pool(status["pool"])
-                self.data["retrain"] = {**status, "state": "training", "started": _now()}
+            try:
+                check_stop()
+                with self.lock:
+                    status = dict(self.data["retrain"])
+                    if status["state"] not in PENDING:
+                        return
+                    loop = self._runtime()
+                    pool = self._pool(status["pool"])
+                    self.data["retrain"] = {**status, "state": "training", "started": _now()}
 
-            def phase(text: str) -> None:
-                self.data["retrain"] = {**self.data["retrain"], "state": PHASES.get(text, text)}
+                def phase(text: str) -> None:
+                    check_stop()
+                    self.data["retrain"] = {
+                        **self.data["retrain"],
+                        "state": PHASES.get(text, text),
+                    }
 
-            def on_epoch(epoch: int, loss: float) -> None:
-                self.data["retrain"] = {**self.data["retrain"], "epoch": epoch, "loss": loss}
+                def on_epoch(epoch: int, loss: float) -> None:
+                    self.data["retrain"] = {**self.data["retrain"], "epoch": epoch, "loss": loss}
+                    check_stop()
 
-            learned = loop.learn(status["mission"], pool, phase=phase, on_epoch=on_epoch)
+                learned = loop.learn(status["mission"], pool, phase=phase, on_epoch=on_epoch)
+            except Cancelled:
+                with self.lock:
+                    self._forget()  # the half-trained models; session.json says "queued"
+                print(
+                    f"novelmap: the retrain of session {self.sid} stopped at a safe point; "
+                    "it runs again when the service is started on this state",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                return
+            # Done learning: committing takes a moment, so it is done even when stopping.
             with self.lock:
                 k = self.data["retrains"] + 1
                 directory = f"models/{k:04d}"
