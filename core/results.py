@@ -189,13 +189,14 @@ class OwnedDirectory:
     held by one process at a time (``novelmap.dirlock``).
 
     A kind of directory sets the class attributes: ``MARKER`` (the file written
-    first, that makes the directory novelmap's), ``NOUN`` (what it is called in
-    messages), ``OPTION`` (the command-line option that chooses another) and
+    first, that makes the directory novelmap's), ``NOUN`` and ``NOUNS`` (what it is
+    called in messages), ``OPTION`` (the command-line option that chooses another) and
     ``LOCK_REMEDY`` (what to do when another process holds it).
     """
 
     MARKER: str = MARKER
     NOUN: str = "run directory"
+    NOUNS: str = "run directories"
     OPTION: str = "--out"
     LOCK_REMEDY: str = "wait for it to finish, or use another --out"
 
@@ -215,7 +216,7 @@ class OwnedDirectory:
         if self.root.is_dir() and not self.is_owned and any(self.root.iterdir()):
             raise UserError(
                 f"{self.root}: not a novelmap {self.NOUN} (no {self.MARKER} marker) and not "
-                f"empty; novelmap writes only into new, empty or its own {self.NOUN}s: choose "
+                f"empty; novelmap writes only into new, empty or its own {self.NOUNS}: choose "
                 f"another {self.OPTION}"
             )
 

@@ -39,9 +39,16 @@ from typing import Any
 import numpy as np
 import yaml
 
-from novelmap.dirlock import LOCK, DirectoryLock
+from novelmap.dirlock import LOCK
 from novelmap.errors import DamagedRunError, UserError
-from novelmap.results import atomic_write, json_safe, temp_target, write_json, write_text
+from novelmap.results import (
+    OwnedDirectory,
+    atomic_write,
+    json_safe,
+    temp_target,
+    write_json,
+    write_text,
+)
 
 MARKER = ".novelmap-serve"
 CONFIG = "config.yaml"
@@ -68,12 +75,16 @@ def _remove_temps(directory: Path, owned: Callable[[str], object]) -> None:
             entry.unlink(missing_ok=True)
 
 
-class StateStore:
-    """Reads and writes one service state directory; the only code that knows its layout."""
+class StateStore(OwnedDirectory):
+    """Reads and writes one service state directory; the only code that knows its layout.
 
-    def __init__(self, root: str | Path) -> None:
-        self.root = Path(root)
-        self._lock = DirectoryLock(self.root, "stop that service, or use another --state")
+    The claim and the lock are ``OwnedDirectory``'s, as for run directories."""
+
+    MARKER = MARKER
+    NOUN = "service state directory"
+    NOUNS = "service state directories"
+    OPTION = "--state"
+    LOCK_REMEDY = "stop that service, or use another --state"
 
     def damaged(self, name: str | Path, problem: str) -> DamagedRunError:
         return DamagedRunError(
@@ -81,39 +92,14 @@ class StateStore:
             f"move or delete {self.root}, or serve with another --state"
         )
 
-    # -- ownership and the lock ---------------------------------------------------
     @property
     def is_state(self) -> bool:
-        return (self.root / MARKER).is_file()
-
-    def check_claimable(self) -> None:
-        if self.root.exists() and not self.root.is_dir():
-            raise UserError(f"{self.root}: exists and is not a directory")
-        if self.root.is_dir() and not self.is_state and any(self.root.iterdir()):
-            raise UserError(
-                f"{self.root}: not a novelmap service state directory (no {MARKER} marker) and "
-                "not empty; novelmap writes only into new, empty or its own: choose another --state"
-            )
-
-    def claim(self) -> None:
-        self.check_claimable()
-        self.root.mkdir(parents=True, exist_ok=True)
-        if not self.is_state:
-            from novelmap import __version__
-
-            write_json(self.root / MARKER, {"novelmap_version": __version__})
+        return self.is_owned
 
     def unclaim(self) -> None:
         """Remove a directory ``claim`` created when the service stops before writing anything."""
         if self.is_state and {p.name for p in self.root.iterdir()} <= {MARKER, LOCK}:
             shutil.rmtree(self.root)
-
-    def lock(self) -> None:
-        """Hold the directory for this process; a second service is refused in one line."""
-        self._lock.acquire()
-
-    def unlock(self) -> None:
-        self._lock.release()
 
     # -- the config ---------------------------------------------------------------
     def stored_hash(self) -> str | None:
