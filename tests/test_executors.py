@@ -269,7 +269,8 @@ def test_record_failure_never_makes_run_json_claim_more(tmp_path):
     assert record_failure(run_dir, "boom again")
     assert (run_dir / RUN_JSON).read_text() == '{"config_hash": '
     assert (run_dir / FAILED).read_text() == "boom again\n"
-    # A readable one only changes its status.
+    # A readable one only changes its status (begin reads run.json: the damaged one goes first).
+    (run_dir / RUN_JSON).unlink()
     store.begin({"seed": 0}, "abc", "test")
     assert record_failure(run_dir, "third")
     assert store.run_info() == {

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from novelmap.experiments.matrix import MatrixSpec, expand, parse_matrix, resolve_runs
+from novelmap.experiments.matrix import MatrixSpec, expand, parse_matrix, resolve_runs, run_matrix
 from novelmap.yaml_loading import load_yaml
 
 PAGE = Path(__file__).parent.parent / "docs" / "matrix.md"
@@ -55,3 +55,33 @@ def test_the_worked_example_validates_with_the_built_in_plugins(tmp_path):
     runs = resolve_runs(parse_matrix(data, output=tmp_path / "planners"), registry)
     assert len({r.config_hash for r in runs}) == len(runs) == count
     assert runs[-1].name.startswith("novelty.name=knn__planner.name=big_lawnmower__")
+
+
+def test_the_executor_example_uses_the_plugin_api_and_runs_a_matrix(tmp_path):
+    import ast
+    import types
+
+    import pluggy
+    from support_experiments import TINY_BASE, fake_run, toy_registry
+
+    from novelmap import hookspecs as kernel_hookspecs
+    from novelmap.experiments import hookspecs
+    from novelmap.experiments.executors import executor_specs, make_executor
+
+    (code,) = re.findall(r"```python\n(.*?)```", _section("Executors"), flags=re.DOTALL)
+    imported = [
+        node.module for node in ast.walk(ast.parse(code)) if isinstance(node, ast.ImportFrom)
+    ]
+    assert imported == ["novelmap.api"]
+    module = types.ModuleType("docs_matrix_executor_example")
+    exec(compile(code, "docs/matrix.md (Executors)", "exec"), vars(module))
+    pm = pluggy.PluginManager(kernel_hookspecs.PROJECT)
+    hookspecs.add_to(pm)
+    pm.register(module, name="example")
+    assert list(executor_specs(pm)) == ["local", "ray", "serial"]
+    matrix = parse_matrix({"base": TINY_BASE, "axes": {"seed": [0, 1]}}, output=tmp_path / "m")
+    runs = resolve_runs(matrix, toy_registry())
+    outcome = run_matrix(
+        matrix, runs, make_executor("serial", pm=pm), progress=False, run_fn=fake_run
+    )
+    assert outcome.ok and list(outcome.statuses) == [r.name for r in runs]

@@ -4,7 +4,9 @@
 takes the parsed arguments and returns the exit code; user errors are raised
 as ``UserError`` for the CLI to print. ``matrix`` exits with 0 when every run
 is complete and with 3 when any run failed (the others still ran; each
-failure's traceback is in its run directory's ``FAILED`` file).
+failure's traceback is in its run directory's ``FAILED`` file); Ctrl-C and
+SIGTERM stop its workers and exit with 130 and one line saying to resume
+with ``--resume``.
 
 ``summarize`` and ``report`` read run directories and never write into a
 run's files. A complete run of a matrix that does not read back (a damaged
@@ -23,10 +25,12 @@ import argparse
 import sys
 
 EXIT_RUNS_FAILED = 3
+#: ``matrix`` interrupted by Ctrl-C or SIGTERM (its workers stopped; resume with --resume).
+EXIT_INTERRUPTED = 130
 
 
 def cmd_matrix(args: argparse.Namespace) -> int:
-    from novelmap.experiments.executors import make_executor
+    from novelmap.experiments.executors import Terminated, make_executor
     from novelmap.experiments.matrix import dry_run_lines, load_matrix, resolve_runs, run_matrix
 
     matrix = load_matrix(args.config, output=args.out)
@@ -38,14 +42,24 @@ def cmd_matrix(args: argparse.Namespace) -> int:
         print(f"{len(runs)} runs in {matrix.output}; all configs valid")
         return 0
     executor = make_executor(args.executor, args.workers, args.ray_address)
-    outcome = run_matrix(
-        matrix,
-        runs,
-        executor,
-        resume=args.resume,
-        progress=not args.quiet,
-        echo=None if args.quiet else print,
-    )
+    try:
+        outcome = run_matrix(
+            matrix,
+            runs,
+            executor,
+            resume=args.resume,
+            progress=not args.quiet,
+            echo=None if args.quiet else print,
+        )
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated): the workers are stopped
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(
+            f"novelmap: {how}; the complete runs in {matrix.output} are kept, "
+            "run the same command with --resume to continue the others",
+            file=sys.stderr,
+            flush=True,
+        )
+        return EXIT_INTERRUPTED
     return 0 if not outcome.failed else EXIT_RUNS_FAILED
 
 
@@ -199,6 +213,7 @@ def _add_target(p: argparse.ArgumentParser) -> None:
 
 
 __all__ = [
+    "EXIT_INTERRUPTED",
     "EXIT_RUNS_FAILED",
     "add_commands",
     "cmd_matrix",

@@ -30,12 +30,16 @@ Executors are plugins: ``novelmap_register_executors``
 (``novelmap.experiments.hookspecs``) registers them by name, the built-in
 ``local`` and ``ray`` through ``novelmap.experiments.builtin_executors`` like a
 third-party package's; :func:`executor_specs` lists them and
-:func:`make_executor` builds the one ``--executor`` names.
+:func:`make_executor` builds the one ``--executor`` names. What an executor
+plugin needs (:class:`Executor`, :class:`RunTask`, :class:`RunOutcome`,
+:data:`RunFunction`, :func:`execute_run`) it imports from ``novelmap.api``,
+the plugin API; the rest of this module is internal.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import importlib.metadata
 import logging
 import multiprocessing
@@ -43,6 +47,7 @@ import os
 import re
 import signal
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -351,6 +356,18 @@ class Executor(ABC):
         """Yield one ``RunOutcome`` per task of ``tasks`` (at least one), in the order
         they finish; :func:`execute_run` is what a worker does with a task."""
 
+    @contextlib.contextmanager
+    def session(self) -> Iterator[None]:
+        """What the executor needs for a whole matrix (a Ray instance), held for the block.
+
+        :func:`~novelmap.experiments.matrix.run_matrix` enters it before it
+        writes anything, so an executor that cannot start (a ``UserError``
+        saying why) leaves no ``matrix.json`` behind that a rerun would have to
+        ``--resume``. The default has nothing to start; :meth:`run` works
+        without it too.
+        """
+        yield
+
 
 class LocalExecutor(Executor):
     """``workers`` runs at once on this machine; one worker runs them in this process.
@@ -379,6 +396,7 @@ class LocalExecutor(Executor):
             max_workers=workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_pool_worker,
+            initargs=(os.getpid(),),
         )
         futures = {pool.submit(execute_run, task, run_fn, True): task for task in tasks}
         pending = set(futures)
@@ -394,7 +412,7 @@ class LocalExecutor(Executor):
                     ) as exc:  # the worker died (killed, out of memory) or did not unpickle
                         yield _lost(task, exc)
         except BaseException:
-            # Ctrl-C or the consumer stopped: end the workers now. Every file a
+            # Ctrl-C, SIGTERM or the consumer stopped: end the workers now. Every file a
             # run writes is atomic, so killing one mid-mission loses nothing
             # that was finished; resuming continues it.
             _terminate(pool)
@@ -403,11 +421,76 @@ class LocalExecutor(Executor):
             pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _init_pool_worker() -> None:
-    """Pool workers leave Ctrl-C to the driver, which then terminates them; they get
-    :data:`WORKER_ENV` before any run loads torch."""
+def _init_pool_worker(driver: int | None = None) -> None:
+    """Pool workers leave Ctrl-C to the driver, which then terminates them (SIGTERM to the
+    driver does the same, see :func:`sigterm_interrupts`); they die with the driver
+    (:func:`_die_with`) and get :data:`WORKER_ENV` before any run loads torch."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if driver is not None:
+        _die_with(driver)
     _prepare_worker()
+
+
+#: ``prctl`` option: the signal a process gets when its parent dies (``<linux/prctl.h>``).
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with(driver: int) -> None:
+    """On Linux, have the kernel kill this worker when the driver ``driver`` dies.
+
+    However the driver ends (SIGKILL, out of memory) its workers then stop
+    rather than finishing every run handed to them as orphans; every file a run
+    writes is atomic, so what was finished is kept and resuming continues the
+    rest. Elsewhere nothing is done (the driver still terminates them when it
+    is interrupted or terminated).
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # no libc to call: the driver's clean-up still applies
+        return
+    if os.getppid() != driver:  # the driver died before prctl took effect
+        os._exit(1)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread inside :func:`sigterm_interrupts`.
+
+    A ``KeyboardInterrupt``, so that a matrix stops on SIGTERM as it does on
+    Ctrl-C: the pool's workers are terminated, the run directories are left to
+    be resumed (no run is recorded as failed) and ``matrix.json`` is rewritten
+    with each run's status as found on disk.
+    """
+
+
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """Inside the block, SIGTERM raises :class:`Terminated` instead of ending the process.
+
+    The default SIGTERM ends the driver at once and leaves its pool workers
+    running as orphans. Only the main thread can handle signals, and a SIGTERM
+    handler of the caller's own (or an ignored SIGTERM) is left as it is; in
+    those cases nothing changes. The handler acts once: a second SIGTERM during
+    the clean-up ends the process at once, as the default does.
+    """
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+    ):
+        yield
+        return
+
+    def terminate(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        raise Terminated(f"signal {signum} (SIGTERM)")
+
+    signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
@@ -449,19 +532,25 @@ class RayExecutor(Executor):
         super().__init__(workers, cores)
         self.address = address
 
+    @contextlib.contextmanager
+    def session(self) -> Iterator[None]:
+        """Ray for the whole matrix: started (or joined) here unless it already runs, and
+        shut down at the end of the block if it was started here."""
+        ray = import_ray()
+        if ray.is_initialized():
+            yield
+            return
+        start_ray(ray, self.address, self.cores)
+        try:
+            yield
+        finally:
+            ray.shutdown()
+
     def execute(self, tasks: list[RunTask], run_fn: RunFunction) -> Iterator[RunOutcome]:
         ray = import_ray()
         started = False
         if not ray.is_initialized():
-            if self.address:
-                ray.init(address=self.address, log_to_driver=False, logging_level=logging.WARNING)
-            else:
-                ray.init(
-                    num_cpus=self.cores or available_cores(),
-                    include_dashboard=False,
-                    log_to_driver=False,
-                    logging_level=logging.WARNING,
-                )
+            start_ray(ray, self.address, self.cores)
             started = True
         refs: dict[Any, RunTask] = {}
         pending: list[Any] = []
@@ -516,6 +605,41 @@ def import_ray():
     return ray
 
 
+def start_ray(ray, address: str | None = None, cores: int | None = None) -> None:
+    """``ray.init``: join the cluster at ``address``, or start a local instance of ``cores``.
+
+    A start-up that fails is a ``UserError`` of one line, the reason and what
+    to do instead: on a busy machine a local instance can time out starting
+    (ray raises a bare ``Exception``, a ``TimeoutError`` or a ``RuntimeError``
+    then), and an address with no cluster behind it is a ``ConnectionError``
+    (a malformed one a ``ValueError``). Whatever the failed start left
+    running is shut down first.
+    """
+    try:
+        if address:
+            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        else:
+            ray.init(
+                num_cpus=cores or available_cores(),
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level=logging.WARNING,
+            )
+    except Exception as exc:  # ray.init raises bare Exceptions too (a node timed out)
+        with contextlib.suppress(Exception):
+            ray.shutdown()
+        if address:
+            raise UserError(
+                f"--ray-address: could not connect to the Ray cluster at {address}: "
+                f"{_one_line(exc)}; check the address, or run with --executor local"
+            ) from exc
+        raise UserError(
+            f"--executor ray: could not start Ray: {_one_line(exc)}; run with "
+            "--executor local --workers N for the process pool, or retry once the "
+            "machine is less busy"
+        ) from exc
+
+
 # -- the registered executors ---------------------------------------------------------------
 
 
@@ -536,8 +660,7 @@ class ExecutorSpec:
         executor = self.factory(workers=workers, address=address)
         if not isinstance(executor, Executor):
             raise PluginError(
-                f"its factory returned {type(executor).__name__}, "
-                "not a novelmap.experiments.executors.Executor",
+                f"its factory returned {type(executor).__name__}, not a novelmap.api.Executor",
                 plugin=f"executor {self.name!r} (plugin {self.plugin!r})",
             )
         return executor

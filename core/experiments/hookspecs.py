@@ -29,8 +29,9 @@ def novelmap_register_executors(register) -> None:
     with ``--workers`` (runs at once, ``None`` for the executor's default) and
     ``--ray-address`` (a cluster to join, ``None`` when not given; an executor
     without one raises a ``UserError`` naming the option) and returns a
-    ``novelmap.experiments.executors.Executor``, whose ``run(tasks, run_fn)``
-    yields one ``RunOutcome`` per task, in the order they finish.
+    ``novelmap.api.Executor``, whose ``run(tasks, run_fn)`` yields one
+    ``RunOutcome`` per task, in the order they finish (``novelmap.api`` also
+    has ``RunTask``, ``RunOutcome``, ``RunFunction`` and ``execute_run``).
     """
 
 

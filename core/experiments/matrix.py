@@ -40,18 +40,29 @@ complete only once ``run_pipeline`` wrote its ``COMPLETE`` marker, last and
 atomically; with ``resume`` complete runs are skipped and every other run is
 redone (an interrupted one continues after its last finished mission). A run
 that raises is recorded as failed (``FAILED`` holds its traceback) and the
-matrix goes on.
+matrix goes on. Ctrl-C and SIGTERM stop the workers and leave the unfinished
+runs to be resumed. A matrix of more than :data:`MAX_RUNS` runs is refused
+before it is expanded.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from novelmap.experiments.executors import Executor, RunFunction, RunOutcome, pipeline_run
+from novelmap.experiments.executors import (
+    Executor,
+    RunFunction,
+    RunOutcome,
+    Terminated,
+    pipeline_run,
+    sigterm_interrupts,
+)
 from novelmap.experiments.matrix_expand import RunSpec, expand, resolve_runs, run_name
 from novelmap.experiments.matrix_spec import (
+    MAX_RUNS,
     Matrix,
     MatrixSpec,
     canonical,
@@ -103,17 +114,37 @@ def run_matrix(
 ) -> MatrixOutcome:
     """Run every run that is not complete yet; failures are recorded, never fatal.
 
-    ``matrix.json`` is rewritten after every finished run and, whatever
-    happens (even Ctrl-C), once more at the end with each run's status as
-    found on disk.
+    Nothing is written before the matrix directory is known usable and the
+    executor has started (:meth:`Executor.session`: a Ray that cannot start
+    leaves nothing behind). ``matrix.json`` is rewritten after every finished
+    run and, whatever happens, once more at the end with each run's status as
+    found on disk. Ctrl-C, and SIGTERM (:func:`sigterm_interrupts`, raising
+    :class:`Terminated`, a ``KeyboardInterrupt``), stop the executor's workers
+    first, then propagate: finished runs are kept, the others resume.
     """
-    check_output(matrix, resume)
-    if resume:
-        check_same_matrix(matrix, runs)
+    with sigterm_interrupts():
+        check_output(matrix, resume)
+        if resume:
+            check_same_matrix(matrix, runs)
+        statuses = {r.name: run_status(r.run_dir) for r in runs}
+        skipped = [r.name for r in runs if statuses[r.name] == "complete"]
+        todo = [r for r in runs if statuses[r.name] != "complete"]
+        with executor.session() if todo else contextlib.nullcontext():
+            return _run(matrix, runs, executor, statuses, skipped, todo, progress, run_fn, echo)
+
+
+def _run(
+    matrix: Matrix,
+    runs: list[RunSpec],
+    executor: Executor,
+    statuses: dict[str, str],
+    skipped: list[str],
+    todo: list[RunSpec],
+    progress: bool,
+    run_fn: RunFunction,
+    echo: Callable[[str], None] | None,
+) -> MatrixOutcome:
     matrix.output.mkdir(parents=True, exist_ok=True)
-    statuses = {r.name: run_status(r.run_dir) for r in runs}
-    skipped = [r.name for r in runs if statuses[r.name] == "complete"]
-    todo = [r for r in runs if statuses[r.name] != "complete"]
     stale = stale_runs(matrix.output, {r.name for r in runs})
     if echo and stale:
         echo(
@@ -124,8 +155,9 @@ def run_matrix(
     failed_now: set[str] = set()
     bar = progress_bar(len(runs), len(skipped), progress)
     t0 = time.monotonic()
+    outcomes = executor.run([r.task() for r in todo], run_fn)
     try:
-        for outcome in executor.run([r.task() for r in todo], run_fn):
+        for outcome in outcomes:
             statuses[outcome.name] = outcome.status
             if outcome.status == "failed":
                 failed_now.add(outcome.name)
@@ -136,6 +168,9 @@ def run_matrix(
                 bar.update(1)
                 bar.set_postfix_str(f"{len(errors)} failed" if errors else "", refresh=True)
     finally:
+        # The workers are stopped before the statuses are read (an interrupt that came
+        # between two outcomes left the executor suspended, its workers running).
+        outcomes.close()
         if bar is not None:
             bar.close()
         # As found on disk, except a run that failed without a FAILED file to say so
@@ -154,12 +189,14 @@ def run_matrix(
 
 __all__ = [
     "MATRIX_JSON",
+    "MAX_RUNS",
     "STATUSES",
     "Matrix",
     "MatrixOutcome",
     "MatrixSpec",
     "RunOutcome",
     "RunSpec",
+    "Terminated",
     "canonical",
     "check_output",
     "check_same_matrix",

@@ -20,7 +20,7 @@ from typing import Any
 from novelmap.config import apply_overrides, load_config
 from novelmap.errors import UserError
 from novelmap.experiments.executors import RunTask
-from novelmap.experiments.matrix_spec import Matrix, canonical
+from novelmap.experiments.matrix_spec import Matrix, canonical, check_run_count
 from novelmap.preflight import preflight
 from novelmap.registry import Registry, get_registry
 
@@ -74,7 +74,12 @@ def expand(matrix: Matrix) -> list[dict[str, Any]]:
        axis values it does not contradict (a later include may overwrite keys an
        earlier one added, never an axis value); an entry merged nowhere is a
        combination of its own, which later includes do not extend.
+
+    A matrix past :data:`~novelmap.experiments.matrix_spec.MAX_RUNS` runs (the
+    axes' product plus the ``include`` entries) is refused before anything is
+    expanded, as :func:`~novelmap.experiments.matrix_spec.parse_matrix` refuses it.
     """
+    check_run_count(matrix)
     keys = list(matrix.axes)
     combos = [
         dict(zip(keys, values, strict=True)) for values in itertools.product(*matrix.axes.values())

@@ -7,7 +7,10 @@ limits are refused as in a pipeline file) and validated by
 :func:`novelmap.config.validate_model`, the pipeline config's machinery, so a
 problem is one line ``<file>: <key>: what is wrong``. Checks between sections
 (a ``set`` key that is also an axis, ``exclude`` keys and values that are not
-axes and their values) follow once every section has the right shape.
+axes and their values) follow once every section has the right shape, and
+so does the size check: a matrix of more than :data:`MAX_RUNS` runs is refused
+from the lengths of its axes and the number of its ``include`` entries
+(:func:`run_count_bound`), without expanding it.
 """
 
 from __future__ import annotations
@@ -28,6 +31,14 @@ from novelmap.errors import UserError
 from novelmap.yaml_loading import show
 
 _PATH_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+
+#: The most runs a matrix may have (``docs/matrix.md``, "How the runs expand"), counted
+#: as the product of its axes' lengths plus its ``include`` entries, before expanding.
+MAX_RUNS = 10_000
+#: Past this a run count is not computed further (it is "more than" this).
+_COUNT_CAP = 10**15
+#: Axis lengths written out in the refusal, at most.
+_SHOWN_AXES = 8
 
 
 def canonical(value: Any) -> str:
@@ -195,6 +206,9 @@ def parse_matrix(
     except UserError as exc:
         _refuse(_in_file_order([_file_style(line) for line in exc.lines], data), source)
     errors = _check_against_axes(spec)
+    too_many = _size_problem(spec.axes, spec.include)
+    if too_many:
+        errors.append(too_many)
     base = _read_base(spec.base, source, errors)
     if errors:
         _refuse(errors, source)
@@ -210,6 +224,61 @@ def parse_matrix(
         description=spec.description or "",
         source=source,
     )
+
+
+def run_count_bound(
+    axes: dict[str, list[Any]], include: list[Any]
+) -> tuple[int | None, int | None]:
+    """``(combinations, runs)``: the axes' product, and at most how many runs the matrix has.
+
+    The runs are at most the combinations plus one per ``include`` entry (an entry
+    merged into no combination is a run of its own; ``exclude`` only removes).
+    Computed from the lengths alone, never by expanding; ``None`` is a count past
+    ``10**15``, which is not computed further.
+    """
+    combinations = 1
+    for values in axes.values():
+        combinations *= len(values)
+        if combinations > _COUNT_CAP:
+            return None, None
+    runs = combinations + len(include)
+    return combinations, runs if runs <= _COUNT_CAP else None
+
+
+def _amount(count: int | None) -> str:
+    return f"{count:,}" if count is not None else f"more than {_COUNT_CAP:,}"
+
+
+def _size_problem(axes: dict[str, list[Any]], include: list[Any]) -> str | None:
+    """The refusal of a matrix past :data:`MAX_RUNS` runs, one line (``None`` when it fits)."""
+    combinations, runs = run_count_bound(axes, include)
+    if runs is not None and runs <= MAX_RUNS:
+        return None
+    lengths = [str(len(v)) for v in axes.values()]
+    noun = "combinations" if include else "runs"
+    if not lengths:
+        shape = f"no axes, 1 {noun[:-1]}"
+    elif len(lengths) <= _SHOWN_AXES:
+        shape = f"{' x '.join(lengths)} values = {_amount(combinations)} {noun}"
+    else:
+        shape = f"{len(lengths)} axes = {_amount(combinations)} {noun}"
+    key, count = "axes", shape
+    if include:
+        if combinations is not None and combinations <= MAX_RUNS:
+            key = "include"
+        entries = "entry" if len(include) == 1 else "entries"
+        count = f"{shape} + {len(include):,} include {entries} = up to {_amount(runs)} runs"
+    return (
+        f"{key}: {count}, past the limit of {MAX_RUNS:,} runs of a matrix; "
+        "split it into smaller matrices"
+    )
+
+
+def check_run_count(matrix: Matrix) -> None:
+    """Refuse a matrix past :data:`MAX_RUNS` runs, from its lengths alone (before expanding)."""
+    problem = _size_problem(matrix.axes, matrix.include)
+    if problem:
+        _refuse([problem], matrix.source)
 
 
 def _refuse(errors: list[str], source: Path | None) -> NoReturn:
@@ -259,4 +328,14 @@ def _hint(given: str, known: list[str], what: str) -> str:
     return f"; did you mean {close[0]!r}?" if close else f" ({what}: {', '.join(known) or 'none'})"
 
 
-__all__ = ["ConfigPath", "Matrix", "MatrixSpec", "canonical", "load_matrix", "parse_matrix"]
+__all__ = [
+    "MAX_RUNS",
+    "ConfigPath",
+    "Matrix",
+    "MatrixSpec",
+    "canonical",
+    "check_run_count",
+    "load_matrix",
+    "parse_matrix",
+    "run_count_bound",
+]
