@@ -6,14 +6,8 @@ through the hooks in ``novelmap.hookspecs``; ``novelmap.run`` runs a pipeline.
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
-
 from novelmap.hookspecs import hookimpl
-
-try:
-    __version__ = version("novelmap")
-except PackageNotFoundError:  # running from a source tree without installing
-    __version__ = "0+unknown"
+from novelmap.version import __version__
 
 
 def run(config, *, out=None, overrides=(), progress=False, fresh=False):

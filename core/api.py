@@ -17,7 +17,9 @@ change or go in any release, without notice.
 
 The names that need torch (the embedding helpers and the device choice) are
 imported on first use, so that a planner or world plugin does not pay for
-importing torch.
+importing torch; so are the matrix executor's (``Executor`` and the values it
+exchanges, for a ``novelmap_register_executors`` plugin), which belong to the
+experiment application that the kernel never imports unasked.
 """
 
 from __future__ import annotations
@@ -42,12 +44,16 @@ from novelmap.interfaces import (
     MissionMemory,
     MissionSpec,
     NoveltyEstimator,
+    NoveltyTags,
     Observation,
     Planner,
+    PlannerTags,
     Segmenter,
+    SegmenterTags,
     World,
     WorldInfo,
     WorldSource,
+    plugin_tags,
 )
 from novelmap.params import Configurable
 from novelmap.records import MissionRecord
@@ -72,8 +78,16 @@ if TYPE_CHECKING:
         embed_patches,
         pool_patch_grid,
     )
+    from novelmap.experiments.executors import (
+        Executor,
+        RunFunction,
+        RunOutcome,
+        RunTask,
+        execute_run,
+    )
 
-#: Names imported on first use (their modules import torch), by the module holding them.
+#: Names imported on first use (their modules import torch, or are the experiment
+#: application's, which the kernel never imports unasked), by the module holding them.
 _LAZY = {
     "PatchEmbeddingEstimator": "novelmap.embedding",
     "EmbeddingParams": "novelmap.embedding",
@@ -83,6 +97,11 @@ _LAZY = {
     "pool_patch_grid": "novelmap.embedding",
     "DEVICE_NAMES": "novelmap.device",
     "resolve_device": "novelmap.device",
+    "Executor": "novelmap.experiments.executors",
+    "RunTask": "novelmap.experiments.executors",
+    "RunOutcome": "novelmap.experiments.executors",
+    "RunFunction": "novelmap.experiments.executors",
+    "execute_run": "novelmap.experiments.executors",
 }
 
 
@@ -124,6 +143,10 @@ __all__ = [
     "MissionRecord",
     "AcquisitionRule",
     "AcquisitionTags",
+    "NoveltyTags",
+    "PlannerTags",
+    "SegmenterTags",
+    "plugin_tags",
     "Candidates",
     "spread_along_path",
     # grid geometry, for planners
@@ -150,4 +173,10 @@ __all__ = [
     "windowed_min_bytes",
     "sample_shape",
     "any_labelled",
+    # matrix executors (novelmap_register_executors), imported on first use
+    "Executor",
+    "RunTask",
+    "RunOutcome",
+    "RunFunction",
+    "execute_run",
 ]

@@ -177,6 +177,61 @@ EpochCallback = Callable[[int, float], None]
 """Called by ``Segmenter.fit`` after each epoch with ``(epoch, loss)``."""
 
 
+@dataclass(frozen=True)
+class SegmenterTags:
+    """What the loop reads of a segmenter, in one place (scikit-learn's estimator tags)."""
+
+    #: The imagery ``pretrain`` wants before mission 1: ``None`` (no pretraining;
+    #: the pipeline never calls it), ``"calibration"`` (the calibration map's grid
+    #: cells), ``"survey"`` (the survey's, for an upper-bound experiment only: that
+    #: imagery does not exist before the missions fly) or ``"own"`` (the segmenter
+    #: reads imagery it was given itself, e.g. a file; ``pretrain`` gets ``None``).
+    pretrain_on: str | None = None
+
+
+@dataclass(frozen=True)
+class NoveltyTags:
+    """What the loop and the summaries read of a novelty estimator, in one place."""
+
+    #: ``"control"`` for an estimator that ignores the images (the random
+    #: field), so that summaries can tell planner from estimator; else ``None``.
+    role: str | None = None
+
+
+@dataclass(frozen=True)
+class PlannerTags:
+    """What the loop and the summaries read of a planner, in one place."""
+
+    #: The planner needs a novelty model: mission 1 flies the bootstrap planner.
+    requires_novelty: bool = False
+    #: The planner is handed every cell's value in ``MissionSpec.cell_novelty``
+    #: (the oracle): the loop scores the whole survey for it.
+    uses_map_novelty: bool = False
+    #: What the planner is in a comparison, so that summaries need no names:
+    #: ``"baseline"`` (a fixed coverage pattern, e.g. a lawnmower), ``"oracle"``
+    #: (plans on knowledge a drone does not have: the ceiling), or ``None``.
+    role: str | None = None
+
+
+def _legacy_flag(name: str, doc: str) -> property:
+    """The attribute a tag replaced, read from the tags; setting it (as plugins
+    written before the tags did, on the instance) still works, with a warning
+    when the loop reads the tags (:func:`plugin_tags`)."""
+
+    def get(self):
+        stored = self.__dict__.get(_LEGACY_PREFIX + name, _UNSET)
+        return getattr(plugin_tags(self), name) if stored is _UNSET else stored
+
+    def set(self, value) -> None:
+        self.__dict__[_LEGACY_PREFIX + name] = value
+
+    return property(get, set, doc=doc)
+
+
+_LEGACY_PREFIX = "_legacy_tag_"
+_UNSET = object()
+
+
 class Segmenter(ABC):
     """A semantic segmenter for grid-cell images.
 
@@ -223,12 +278,9 @@ class Segmenter(ABC):
         alpha and beta on them when the world has no calibration map."""
         return None
 
-    #: The imagery ``pretrain`` wants before mission 1: ``None`` (no pretraining;
-    #: the pipeline never calls it), ``"calibration"`` (the calibration map's grid cells),
-    #: ``"survey"`` (the survey's, for an upper-bound experiment only: that imagery
-    #: does not exist before the missions fly) or ``"own"`` (the segmenter reads
-    #: imagery it was given itself, e.g. a file; ``pretrain`` gets ``None``).
-    pretrain_on: str | None = None
+    #: What the loop reads of the segmenter (a property where it depends on parameters).
+    tags: SegmenterTags = SegmenterTags()
+    pretrain_on = _legacy_flag("pretrain_on", "Deprecated: ``tags.pretrain_on``.")
 
     def pretrain(self, images: np.ndarray | None, *, seed: int) -> None:
         """Learn from unlabelled ``images`` ``(N, H, W, C)`` before the first ``fit``
@@ -268,9 +320,9 @@ class NoveltyEstimator(ABC):
     from ``fit``.
     """
 
-    #: ``"control"`` for an estimator that ignores the images (the random
-    #: field), so that summaries can tell planner from estimator; else ``None``.
-    role: str | None = None
+    #: What the loop and the summaries read of the estimator.
+    tags: NoveltyTags = NoveltyTags()
+    role = _legacy_flag("role", "Deprecated: ``tags.role``.")
 
     def prepare(self, grid_shape: tuple[int, int]) -> None:
         """Learn the map's geometry: called once on a fresh estimator, before its first
@@ -430,15 +482,11 @@ class Planner(ABC):
     this and raises if a planner breaks a rule.
     """
 
-    #: Planners that need a novelty model fall back to the bootstrap planner
-    #: in the first mission.
-    requires_novelty: bool = False
-    #: Set by the oracle: it is handed every cell's novelty in ``MissionSpec``.
-    uses_map_novelty: bool = False
-    #: What the planner is in a comparison, so that summaries need no names:
-    #: ``"baseline"`` (a fixed coverage pattern, e.g. a lawnmower), ``"oracle"``
-    #: (plans on knowledge a drone does not have: the ceiling), or ``None``.
-    role: str | None = None
+    #: What the loop and the summaries read of the planner.
+    tags: PlannerTags = PlannerTags()
+    requires_novelty = _legacy_flag("requires_novelty", "Deprecated: ``tags.requires_novelty``.")
+    uses_map_novelty = _legacy_flag("uses_map_novelty", "Deprecated: ``tags.uses_map_novelty``.")
+    role = _legacy_flag("role", "Deprecated: ``tags.role``.")
 
     @abstractmethod
     def reset(self, spec: MissionSpec) -> None:
@@ -553,6 +601,56 @@ class AcquisitionRule(ABC):
         raise NotImplementedError(f"{type(self).__name__} has no value per cell")
 
 
+#: Each interface's tags type; the fields of the first three are the attributes
+#: the tags replaced (still read, with a ``DeprecationWarning``, for one release).
+TAGS: dict[type, type] = {}
+
+
+def plugin_tags(plugin: object):
+    """The tags of ``plugin`` (a ``PlannerTags``, ``NoveltyTags``, ``SegmenterTags`` or
+    ``AcquisitionTags``), the one way the loop reads what a plugin is.
+
+    A plugin written before the tags, that sets ``requires_novelty``,
+    ``uses_map_novelty``, ``role`` or ``pretrain_on`` itself (on its class or its
+    instance), still gets what it set, with a ``DeprecationWarning``; set ``tags``
+    instead. A ``tags`` that is not the interface's type is a ``TypeError``.
+    """
+    import dataclasses
+    import warnings
+
+    interface = next((i for i in TAGS if isinstance(plugin, i)), None)
+    if interface is None:
+        raise TypeError(f"{type(plugin).__name__} implements none of the plugin interfaces")
+    kind = TAGS[interface]
+    tags = plugin.tags
+    if not isinstance(tags, kind):
+        raise TypeError(f"tags is {type(tags).__name__}; expected novelmap.api.{kind.__name__}")
+    legacy = {}
+    for f in dataclasses.fields(kind):
+        if not isinstance(getattr(interface, f.name, None), property):
+            continue  # not an attribute a tag replaced
+        stored = plugin.__dict__.get(_LEGACY_PREFIX + f.name, _UNSET)
+        if stored is not _UNSET:
+            legacy[f.name] = stored
+            continue
+        for cls in type(plugin).__mro__:
+            if cls is interface:
+                break
+            if f.name in vars(cls) and not isinstance(vars(cls)[f.name], property):
+                legacy[f.name] = vars(cls)[f.name]
+                break
+    if not legacy:
+        return tags
+    warnings.warn(
+        f"{type(plugin).__name__} sets {', '.join(sorted(legacy))} itself; these are now "
+        f"fields of {kind.__name__}: set tags = {kind.__name__}(...) instead (the old "
+        "attributes stop being read in the next release)",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return dataclasses.replace(tags, **legacy)
+
+
 @dataclass(frozen=True)
 class PluginKind:
     """One kind of plugin: the one place that names it (the registry, the config, the
@@ -574,6 +672,14 @@ PLUGIN_KINDS: tuple[PluginKind, ...] = (
     PluginKind("acquisition", AcquisitionRule, "novelmap_register_acquisition"),
 )
 KINDS: tuple[str, ...] = tuple(k.name for k in PLUGIN_KINDS)
+TAGS.update(
+    {
+        Segmenter: SegmenterTags,
+        NoveltyEstimator: NoveltyTags,
+        Planner: PlannerTags,
+        AcquisitionRule: AcquisitionTags,
+    }
+)
 
 
 def plugin_kind(name: str) -> PluginKind:

@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 
-import novelmap
 from novelmap.annotation import select_for_annotation
 from novelmap.calibration import novelty_thresholds, threshold_units
 from novelmap.config import PipelineConfig, load_config
@@ -53,6 +52,7 @@ from novelmap.interfaces import (
     Planner,
     World,
     WorldInfo,
+    plugin_tags,
 )
 from novelmap.plugin_checks import check_heatmaps, check_world, guard, one_line, plugin_label
 from novelmap.preflight import RunPlan, preflight
@@ -74,6 +74,7 @@ from novelmap.seeding import derive_rng, derive_seed
 from novelmap.shared_forward import SharedForward
 from novelmap.starts import mission_start
 from novelmap.threads import compute_platform, torch_threads
+from novelmap.version import __version__
 from novelmap.windowed import any_labelled
 
 
@@ -184,7 +185,7 @@ def check_plan_on_acquisition(config: PipelineConfig, planner, tags) -> None:
             "values a batch, not each cell (AcquisitionTags.cell_values is false); choose "
             "entropy, margin, bald or class_balance, or plan_on: novelty"
         )
-    if not getattr(planner, "uses_map_novelty", False):
+    if not plugin_tags(planner).uses_map_novelty:
         problems.append(
             f"missions.plan_on: acquisition: the planner {config.planner.name!r} plans on what "
             "it observes, not on a map of every cell; only such planners (the oracle) can plan "
@@ -231,16 +232,16 @@ class MissionLoop:
         self.bootstrap = self._build(registry, "planner", None, config.missions.bootstrap_planner)
         self.acquisition = self._build(registry, "acquisition", config.acquisition)
         if config.missions.plan_on == "acquisition":
-            check_plan_on_acquisition(config, self.planner, self.acquisition.tags)
+            check_plan_on_acquisition(config, self.planner, plugin_tags(self.acquisition))
         self.pool_cells: list[Cell] = []
         self.thresholds: tuple[float, float] | None = None
         self.cell_novelty: np.ndarray | None = None
         #: What the drone observed so far (``annotated`` is not kept here: it is
         #: the pool, see :meth:`mission_memory`).
         self.memory = MissionMemory.empty(self.grid.shape)
-        # Pretraining (Segmenter.pretrain_on) runs before mission 1's first fit;
+        # Pretraining (SegmenterTags.pretrain_on) runs before mission 1's first fit;
         # a missing calibration map is refused now, before anything is written.
-        wanted = getattr(self.segmenter, "pretrain_on", None)
+        wanted = plugin_tags(self.segmenter).pretrain_on
         self.pretrain_pending = wanted in ("calibration", "survey", "own")
         if wanted == "calibration" and (
             self.world.calibration is None or self.calibration_grid is None
@@ -255,6 +256,8 @@ class MissionLoop:
         label = plugin_label(spec)
         with guard(label, "building it"):
             obj = spec.build(ref.params if ref is not None else None)
+        with guard(label, "its tags"):  # a tags of the wrong type is refused before any run
+            plugin_tags(obj)
         self.labels[id(obj)] = label
         return obj
 
@@ -342,7 +345,9 @@ class MissionLoop:
         cfg, grid = self.config, self.grid
         model_ready = self.thresholds is not None
         planner = (
-            self.planner if (model_ready or not self.planner.requires_novelty) else self.bootstrap
+            self.planner
+            if (model_ready or not plugin_tags(self.planner).requires_novelty)
+            else self.bootstrap
         )
         planner_name = (
             cfg.planner.name if planner is self.planner else cfg.missions.bootstrap_planner
@@ -355,7 +360,9 @@ class MissionLoop:
             energy=cfg.missions.energy if energy is None else energy,
             mission=mission,
             thresholds=self.thresholds,
-            cell_novelty=self.planning_map(mission) if planner.uses_map_novelty else None,
+            cell_novelty=(
+                self.planning_map(mission) if plugin_tags(planner).uses_map_novelty else None
+            ),
             rng=derive_rng(cfg.seed, mission, "planner"),
             memory=self.mission_memory(),
         )
@@ -536,8 +543,8 @@ class MissionLoop:
         that plans on map novelty, or calibration without a calibration map."""
         return (
             self.config.output.save_maps
-            or self.planner.uses_map_novelty
-            or self.bootstrap.uses_map_novelty
+            or plugin_tags(self.planner).uses_map_novelty
+            or plugin_tags(self.bootstrap).uses_map_novelty
             or self.world.calibration is None
             or self.calibration_grid is None
         )
@@ -608,7 +615,7 @@ class MissionLoop:
         t0 = time.perf_counter()
         phase("pretraining")
         images = pretraining_images(
-            self.segmenter.pretrain_on, self.world, self.grid, self.calibration_grid
+            plugin_tags(self.segmenter).pretrain_on, self.world, self.grid, self.calibration_grid
         )
         with guard(self.label(self.segmenter), "pretrain()"):
             self.segmenter.pretrain(images, seed=derive_seed(self.config.seed, 0, "segmenter"))
@@ -915,14 +922,14 @@ def _run_locked(
                 # Everything is read and checked: from here on the run writes.
                 store.tidy(len(done))
                 roles = {
-                    "planner": getattr(loop.planner, "role", None),
-                    "novelty": getattr(loop.estimator, "role", None),
-                    "acquisition": loop.acquisition.tags.role,
+                    "planner": plugin_tags(loop.planner).role,
+                    "novelty": plugin_tags(loop.estimator).role,
+                    "acquisition": plugin_tags(loop.acquisition).role,
                 }
                 store.begin(
                     cfg.to_dict(),
                     digest,
-                    novelmap.__version__,
+                    __version__,
                     roles,
                     threads=_current_torch_threads(),
                     platform=compute_platform(),

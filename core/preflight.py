@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from novelmap.config import PipelineConfig
 from novelmap.errors import UserError
 from novelmap.grid import Grid
-from novelmap.interfaces import MapInfo, WorldInfo, WorldSource
+from novelmap.interfaces import MapInfo, Planner, WorldInfo, WorldSource, plugin_tags
 from novelmap.plugin_checks import guard, plugin_label
 from novelmap.registry import Registry
 from novelmap.starts import mission_start
@@ -139,7 +139,10 @@ def preflight(cfg: PipelineConfig, registry: Registry) -> RunPlan:
     bootstrap_spec = registry.get("planner", ms.bootstrap_planner)
     with guard(plugin_label(bootstrap_spec), "building the planner"):
         bootstrap = bootstrap_spec.build()
-    if getattr(bootstrap, "requires_novelty", False):
+    with guard(plugin_label(bootstrap_spec), "its tags"):
+        # What is not a Planner at all is the flight's to refuse, not the preflight's.
+        needs_model = isinstance(bootstrap, Planner) and plugin_tags(bootstrap).requires_novelty
+    if needs_model:
         errors.append(
             f"missions.bootstrap_planner: {ms.bootstrap_planner!r} needs a novelty model, "
             "which mission 1 does not have; choose a planner that flies without one"

@@ -50,6 +50,7 @@ import yaml
 from novelmap.dirlock import LOCK, DirectoryLock, current_umask
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.records import MissionRecord
+from novelmap.version import __version__
 
 MARKER = ".novelmap-run"
 CONFIG = "config.yaml"
@@ -225,8 +226,6 @@ class OwnedDirectory:
         self.check_claimable()
         self.root.mkdir(parents=True, exist_ok=True)
         if not self.is_owned:
-            from novelmap import __version__
-
             write_json(self.root / self.MARKER, {"novelmap_version": __version__})
 
     def lock(self) -> None:

@@ -28,11 +28,6 @@ PACKAGE = "novelmap"
 #: Cycles closed by an import inside a function, known and allowed, each with why it
 #: is harmless. A cycle found must lie within one of these (fixing one is welcome).
 KNOWN_LAZY_CYCLES = [
-    # `novelmap.run` imports the pipeline only when called, so that `import novelmap`
-    # stays light; the pipeline (`import novelmap`, for `__version__`) and
-    # `RunStore.claim` (`from novelmap import __version__`, when it writes the
-    # marker) import the package itself. Python has the package initialised by then.
-    frozenset({"novelmap", "novelmap.pipeline", "novelmap.results", "novelmap.geo_output"}),
     # The built-in executors' entry-point module imports the executors only when a
     # matrix builds one (entry points load cheaply); `executor_specs` registers that
     # module on a plugin manager built without it.

@@ -215,9 +215,9 @@ def test_importing_the_plugin_api_does_not_import_torch():
 
 
 def test_the_docs_plugin_examples_use_only_the_plugin_api():
-    # What a plugin author copies from docs/plugins.md must keep to the declared API;
-    # an executor plugin extends the experiment application and may use its API too.
-    allowed = ("novelmap.api", "novelmap.testing", "novelmap.experiments", "novelmap_")
+    # What a plugin author copies from docs/plugins.md must keep to the declared API,
+    # executor plugins included (novelmap.api holds the executors' names).
+    allowed = ("novelmap.api", "novelmap.testing", "novelmap_")
     text = (Path(__file__).parents[1] / "docs" / "plugins.md").read_text(encoding="utf-8")
     found = []
     for block in re.findall(r"```python\n(.*?)```", text, flags=re.S):

@@ -75,8 +75,9 @@ def test_planners_without_a_model_fly_without_novelty(name):
 
 
 def test_novelty_flags():
-    assert PLANNERS["ipp"].requires_novelty and not PLANNERS["ipp"].uses_map_novelty
-    assert PLANNERS["oracle"].requires_novelty and PLANNERS["oracle"].uses_map_novelty
+    ipp, oracle = PLANNERS["ipp"].tags, PLANNERS["oracle"].tags
+    assert ipp.requires_novelty and not ipp.uses_map_novelty
+    assert oracle.requires_novelty and oracle.uses_map_novelty
 
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))

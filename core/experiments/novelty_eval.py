@@ -33,7 +33,7 @@ import numpy as np
 from novelmap.config import PipelineConfig
 from novelmap.errors import UserError
 from novelmap.grid import Grid
-from novelmap.interfaces import LabelledPool
+from novelmap.interfaces import LabelledPool, plugin_tags
 from novelmap.metrics import aupr, auroc, fpr_at_tpr
 from novelmap.pipeline import pretraining_images
 from novelmap.registry import PluginSpec, Registry, get_registry
@@ -140,7 +140,7 @@ def evaluate_novelty(
     )
     segmenter = registry.build("segmenter", config.segmenter.name, config.segmenter.params)
     t0 = time.perf_counter()
-    source = getattr(segmenter, "pretrain_on", None)
+    source = plugin_tags(segmenter).pretrain_on
     if source is not None:  # as the pipeline does before mission 1
         if source == "calibration" and world.calibration is None:
             raise UserError("segmenter: pretraining on the calibration map, but the world has none")

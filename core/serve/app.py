@@ -35,7 +35,6 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-import novelmap
 from novelmap.errors import DamagedRunError, PluginError, UserError
 from novelmap.plugin_checks import one_line
 from novelmap.serve.codec import (
@@ -47,6 +46,7 @@ from novelmap.serve.codec import (
 )
 from novelmap.serve.errors import ApiError
 from novelmap.serve.sessions import Service
+from novelmap.version import __version__
 
 #: The routes whose bodies are images or labels (``Limits.upload``); every other
 #: route, an unknown one included, takes ``Limits.json``.
@@ -222,7 +222,7 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
 
     app = FastAPI(
         title="novelmap planner service",
-        version=novelmap.__version__,
+        version=__version__,
         description="Next waypoints from a drone's images; see docs/serve.md.",
         lifespan=lifespan,
     )

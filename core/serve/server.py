@@ -20,7 +20,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import novelmap
 from novelmap.config import load_config
 from novelmap.errors import UserError
 from novelmap.pipeline import MissionLoop, load_world
@@ -29,6 +28,7 @@ from novelmap.progress import Progress
 from novelmap.registry import Registry, get_registry
 from novelmap.serve.codec import Limits
 from novelmap.serve.store import StateStore
+from novelmap.version import __version__
 
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
@@ -138,7 +138,7 @@ def prepare(
             world = load_world(cfg, registry, plan)
             # A plugin that cannot even be built is found now, not at the first session.
             MissionLoop(cfg, registry, None, Progress(0, enabled=False), plan, world=world)
-            store.begin(cfg.to_dict(), cfg.config_hash(), novelmap.__version__)
+            store.begin(cfg.to_dict(), cfg.config_hash(), __version__)
             service = Service(cfg, registry, plan, world, store, limits)
         except BaseException:
             store.unlock()

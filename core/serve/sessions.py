@@ -58,6 +58,7 @@ from novelmap.results import json_safe
 from novelmap.serve.codec import Limits, check_labels, decode_image
 from novelmap.serve.errors import ApiError
 from novelmap.serve.store import SESSION_ID, StateStore
+from novelmap.version import __version__
 
 #: Mission states: ``flying`` (waiting for the image at the current cell),
 #: ``over`` (the flight is over at home: end it), ``failed`` (the planner broke a
@@ -164,11 +165,10 @@ class Service:
 
     # -- what the service serves ------------------------------------------------------
     def info(self) -> dict[str, Any]:
-        import novelmap
 
         cfg, world, grid = self.config, self.world, self.grid
         return {
-            "novelmap_version": novelmap.__version__,
+            "novelmap_version": __version__,
             "config_hash": cfg.config_hash(),
             "world": {
                 "name": cfg.world.name,

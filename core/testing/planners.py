@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from novelmap.errors import PlannerError
 from novelmap.flight import fly_mission
 from novelmap.grid import manhattan
-from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
+from novelmap.interfaces import Cell, MissionSpec, Observation, Planner, plugin_tags
 from novelmap.testing._base import Check, PluginUnderTest, checks_of
 from novelmap.testing.flights import (
     Mission,
@@ -65,7 +65,7 @@ def spec_for(
         mission.seed if seed is None else seed,
         mission_number,
         mission.annotated,
-        map_novelty=bool(planner.uses_map_novelty),
+        map_novelty=bool(plugin_tags(planner).uses_map_novelty),
         readonly=True,
     )
 
@@ -166,12 +166,17 @@ def check_accepted_by_host(plugin: PluginUnderTest) -> None:
 # -- the contract around the path --------------------------------------------------------
 
 
-def check_declares_flags(plugin: PluginUnderTest) -> None:
-    """``requires_novelty`` and ``uses_map_novelty`` are bools."""
-    planner = plugin.build()
+def check_tags(plugin: PluginUnderTest) -> None:
+    """``tags`` is a ``PlannerTags`` (what the loop reads of the planner, in one object):
+    ``requires_novelty`` and ``uses_map_novelty`` are bools, ``role`` is ``None``,
+    ``"baseline"`` or ``"oracle"``."""
+    tags = plugin_tags(plugin.build())
     for flag in ("requires_novelty", "uses_map_novelty"):
-        value = getattr(planner, flag)
-        assert isinstance(value, bool), f"{flag} is {value!r}; expected True or False"
+        value = getattr(tags, flag)
+        assert isinstance(value, bool), f"tags.{flag} is {value!r}; expected True or False"
+    assert tags.role in (None, "baseline", "oracle"), (
+        f"tags.role is {tags.role!r}; expected None, 'baseline' or 'oracle'"
+    )
 
 
 def check_deterministic(plugin: PluginUnderTest) -> None:
@@ -265,7 +270,7 @@ def check_state_dict_round_trip(plugin: PluginUnderTest) -> None:
 def check_flies_without_novelty(plugin: PluginUnderTest) -> None:
     """With ``requires_novelty`` False the planner flies missions without a model: no
     heatmap, novelty, gradient, thresholds or ``cell_novelty`` (the first mission)."""
-    if plugin.build().requires_novelty:
+    if plugin_tags(plugin.build()).requires_novelty:
         return  # the pipeline flies the bootstrap planner until a model exists
 
     def test(mission: Mission) -> None:
@@ -298,7 +303,7 @@ def check_memory_read_only(plugin: PluginUnderTest) -> None:
 
 CHECKS: tuple[Check, ...] = checks_of(
     "planner",
-    check_declares_flags,
+    check_tags,
     check_stays_on_grid,
     check_moves_to_neighbours,
     check_returns_home,

@@ -22,7 +22,15 @@ from collections.abc import Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.api import Cell, Configurable, LabelledPool, NoveltyEstimator, Segmenter, UserError
+from novelmap.api import (
+    Cell,
+    Configurable,
+    LabelledPool,
+    NoveltyEstimator,
+    NoveltyTags,
+    Segmenter,
+    UserError,
+)
 from novelmap_novelty_random.field import random_field
 
 
@@ -41,7 +49,7 @@ class RandomParams(BaseModel):
 class RandomNovelty(Configurable, NoveltyEstimator):
     """A fixed smooth random field over the map, independent of the images."""
 
-    role = "control"
+    tags = NoveltyTags(role="control")
 
     Params = RandomParams
 

@@ -19,7 +19,15 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.api import Cell, Configurable, MissionSpec, Observation, UserError, manhattan
+from novelmap.api import (
+    Cell,
+    Configurable,
+    MissionSpec,
+    Observation,
+    PlannerTags,
+    UserError,
+    manhattan,
+)
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import can_afford, step_towards
 from novelmap_planners.sweeps import CORNERS, Rectangle, boustrophedon
@@ -53,10 +61,8 @@ class BigLawnmowerPlanner(Configurable, GridPlanner):
     saves all but the cell order, which is rebuilt from the rest.
     """
 
-    role = "baseline"
-
+    tags = PlannerTags(role="baseline")
     name = "big_lawnmower"
-    requires_novelty = False
 
     Params = BigLawnmowerParams
 

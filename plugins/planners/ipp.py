@@ -122,6 +122,7 @@ from novelmap.api import (
     MissionMemory,
     MissionSpec,
     Observation,
+    PlannerTags,
     UserError,
     manhattan,
 )
@@ -367,7 +368,7 @@ class IPPPlanner(Configurable, GridPlanner):
     """
 
     name = "ipp"
-    requires_novelty = True
+    tags = PlannerTags(requires_novelty=True)
 
     Params = IPPParams
 

@@ -25,7 +25,7 @@ from collections import deque
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from novelmap.api import Cell, Configurable, MissionSpec, Observation, UserError
+from novelmap.api import Cell, Configurable, MissionSpec, Observation, PlannerTags, UserError
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import reachable_mask
 
@@ -99,11 +99,8 @@ class OraclePlanner(Configurable, GridPlanner):
     docstring) and ``route_`` (the cells of the current leg still to fly).
     """
 
-    role = "oracle"
-
+    tags = PlannerTags(requires_novelty=True, uses_map_novelty=True, role="oracle")
     name = "oracle"
-    requires_novelty = True
-    uses_map_novelty = True
 
     Params = OracleParams
 

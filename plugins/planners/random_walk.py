@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict
 
-from novelmap.api import Cell, Configurable, MissionSpec, Observation
+from novelmap.api import Cell, Configurable, MissionSpec, Observation, PlannerTags
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.energy import affordable_neighbours, route_to_nearest_unvisited
 
@@ -28,7 +28,7 @@ class RandomWalkPlanner(Configurable, GridPlanner):
     """Random exploration under the same energy rules as every planner here."""
 
     name = "random_walk"
-    requires_novelty = False
+    tags = PlannerTags(requires_novelty=False)
 
     Params = RandomWalkParams
 

@@ -35,7 +35,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from novelmap.api import Cell, Configurable, MissionSpec, Observation, straight_path
+from novelmap.api import Cell, Configurable, MissionSpec, Observation, PlannerTags, straight_path
 from novelmap_planners.base import GridPlanner
 from novelmap_planners.sweeps import CORNERS, Axis, Rectangle, boustrophedon, sweep_ends
 
@@ -245,10 +245,8 @@ class SmallLawnmowerPlanner(Configurable, GridPlanner):
     and ``tour_pos_`` (index of the current cell in the tour).
     """
 
-    role = "baseline"
-
+    tags = PlannerTags(role="baseline")
     name = "small_lawnmower"
-    requires_novelty = False
 
     Params = SmallLawnmowerParams
 

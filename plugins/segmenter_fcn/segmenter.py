@@ -76,7 +76,14 @@ import torch
 import torch.nn.functional as F
 from pydantic import ValidationError
 
-from novelmap.api import Configurable, EpochCallback, Segmenter, UserError, resolve_device
+from novelmap.api import (
+    Configurable,
+    EpochCallback,
+    Segmenter,
+    SegmenterTags,
+    UserError,
+    resolve_device,
+)
 from novelmap_segmenter_fcn.frozen import FrozenFeatures, input_key, weights_fingerprint
 from novelmap_segmenter_fcn.network import (
     LAYER_NAMES,
@@ -155,14 +162,15 @@ class FCNSegmenter(Configurable, Segmenter):
 
     Params = FCNParams
 
-    def _after_init(self) -> None:
-        # What the pipeline hands pretrain() before mission 1 (Segmenter.pretrain_on).
+    @property
+    def tags(self) -> SegmenterTags:  # type: ignore[override]
+        """``pretrain_on`` follows ``pretrain_objective`` and ``pretrain_source``."""
         if self.pretrain_objective == "none":
-            self.pretrain_on = None
-        else:
-            self.pretrain_on = {"calibration": "calibration", "survey_upper_bound": "survey"}.get(
-                self.pretrain_source, "own"
-            )
+            return SegmenterTags(pretrain_on=None)
+        source = {"calibration": "calibration", "survey_upper_bound": "survey"}
+        return SegmenterTags(pretrain_on=source.get(self.pretrain_source, "own"))
+
+    def _after_init(self) -> None:
         # An explicit device this machine lacks is refused when the plugin is built.
         resolve_device(self.device, "fcn segmenter")
 
@@ -217,7 +225,7 @@ class FCNSegmenter(Configurable, Segmenter):
         if self.pretrain_objective == "none":
             return
         if images is None:
-            if self.pretrain_on != "own":
+            if self.tags.pretrain_on != "own":
                 raise UserError(
                     f"FCNSegmenter.pretrain: no images given for pretrain_source "
                     f"{self.pretrain_source!r}"

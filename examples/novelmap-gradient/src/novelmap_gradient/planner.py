@@ -21,7 +21,7 @@ drone comes home on a shortest path. It needs a novelty model
 from __future__ import annotations
 
 import numpy as np
-from novelmap.api import Cell, Configurable, MissionSpec, Observation, Planner
+from novelmap.api import Cell, Configurable, MissionSpec, Observation, Planner, PlannerTags
 from pydantic import BaseModel, ConfigDict, Field
 
 MOVES: tuple[Cell, ...] = ((-1, 0), (0, 1), (1, 0), (0, -1))  # N, E, S, W
@@ -46,7 +46,7 @@ class GradientAscentParams(BaseModel):
 class GradientAscentPlanner(Configurable, Planner):
     """Greedy ascent of the observed novelty gradient under novelmap's energy rules."""
 
-    requires_novelty = True
+    tags = PlannerTags(requires_novelty=True)
 
     Params = GradientAscentParams
 
