@@ -50,6 +50,7 @@ from novelmap.interfaces import (
     MissionSpec,
     Observation,
     Planner,
+    Segmenter,
     World,
     WorldInfo,
     plugin_tags,
@@ -407,22 +408,7 @@ class MissionLoop:
                 [threshold_units(self.cell_novelty[c], self.thresholds) for c in cells]
             )
         novelty.flags.writeable = False
-        survey, grid, world = self.world.survey, self.grid, self.world
-        pool_cells = tuple(self.pool_cells)
-        return Candidates(
-            cells=tuple(Cell(int(r), int(c)) for r, c in cells),
-            novelty=novelty,
-            pool_cells=pool_cells,
-            segmenter=self.segmenter,
-            n_classes=world.n_classes,
-            ignore_index=world.ignore_index,
-            grid_shape=grid.shape,
-            mission=mission,
-            read_images=lambda which: grid.stack_images(survey, list(which)),
-            read_pool_labels=lambda: grid.stack_labels(
-                survey, list(pool_cells), world.ignore_index
-            ),
-        )
+        return self._candidates(cells, novelty, self.segmenter, mission)
 
     def mission_memory(self) -> MissionMemory:
         """A read-only copy of the memory, the pool's cells as ``annotated``: what planners get."""
@@ -512,7 +498,6 @@ class MissionLoop:
         """What the acquisition rule sees of ``cells``: the novelty the drone observed
         there in ``plan``'s mission (the memory; None if that mission had no model),
         the pool, and the segmenter once one is trained."""
-        survey, grid, world = self.world.survey, self.grid, self.world
         novelty = None
         mission = plan.spec.mission
         if plan.scored:
@@ -522,12 +507,24 @@ class MissionLoop:
                 dtype=np.float64,
             )
             novelty.flags.writeable = False
+        segmenter = self.segmenter if self.thresholds is not None else None
+        return self._candidates(cells, novelty, segmenter, mission)
+
+    def _candidates(
+        self,
+        cells: list[Cell],
+        novelty: np.ndarray | None,
+        segmenter: Segmenter | None,
+        mission: int,
+    ) -> Candidates:
+        """``Candidates`` of ``cells`` with the pool as it is now; images read on demand."""
+        survey, grid, world = self.world.survey, self.grid, self.world
         pool_cells = tuple(self.pool_cells)
         return Candidates(
             cells=tuple(Cell(int(r), int(c)) for r, c in cells),
             novelty=novelty,
             pool_cells=pool_cells,
-            segmenter=self.segmenter if self.thresholds is not None else None,
+            segmenter=segmenter,
             n_classes=world.n_classes,
             ignore_index=world.ignore_index,
             grid_shape=grid.shape,

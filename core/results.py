@@ -68,10 +68,8 @@ MEMORY_STATE = "memory.npz"
 #: The files novelmap writes into ``missions/NNN/`` (the geodata's names are
 #: ``novelmap.geo_output``'s) and into its ``state/``: resume removes these
 #: names and no others.
-MISSION_FILES = (
-    "path.json",
-    "maps.npz",
-    SEGMENTER_STATE,
+#: The geodata ``novelmap.geo_output`` writes, in the order it writes them.
+GEODATA_FILES = (
     "prediction.tif",
     "prediction.qml",
     "novelty.tif",
@@ -79,6 +77,7 @@ MISSION_FILES = (
     "path.wgs84.geojson",
     "path.plan",
 )
+MISSION_FILES = ("path.json", "maps.npz", SEGMENTER_STATE, *GEODATA_FILES)
 STATE_FILES = (SEGMENTER_STATE, PLANNER_STATE, MEMORY_STATE)
 #: The top-level files novelmap writes through temporary names.
 TOP_FILES = (MARKER, CONFIG, RUN_JSON, METRICS, COMPLETE, FAILED)

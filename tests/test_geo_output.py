@@ -75,14 +75,8 @@ def test_writes_every_file_and_nothing_else(tmp_path, maps):
     written = write(tmp_path, maps)
     folder = tmp_path / "missions" / "001"
     names = [p.name for p in written]
-    assert names == [
-        "prediction.tif",
-        "prediction.qml",
-        "novelty.tif",
-        "path.geojson",
-        "path.wgs84.geojson",
-        "path.plan",
-    ]
+    # Exactly the names resume and --fresh own (novelmap.results), nothing else.
+    assert names == list(results.GEODATA_FILES)
     assert sorted(p.name for p in folder.iterdir()) == sorted(names)  # no temp files left
 
 

@@ -33,14 +33,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.special import entr
 
 from novelmap.api import (
-    AcquisitionRule,
-    AcquisitionTags,
     Candidates,
     Configurable,
     Segmenter,
     UserError,
 )
-from novelmap_acquisition.common import BATCH_CELLS, cell_means, per_cell, top_scores, without_model
+from novelmap_acquisition.common import BATCH_CELLS, TopValues, cell_means, per_cell
 
 #: Seeds handed to the segmenter lie in this range (torch's generator seeds).
 _SEED_RANGE = 2**63
@@ -102,17 +100,10 @@ class BALDParams(BaseModel):
     )
 
 
-class BALD(Configurable, AcquisitionRule):
+class BALD(Configurable, TopValues):
     """The ``budget`` cells of highest mean MC-dropout mutual information (module docstring)."""
 
     Params = BALDParams
-    tags = AcquisitionTags(needs_model=True, cell_values=True)
-
-    def select(self, candidates: Candidates, budget: int, *, rng: np.random.Generator) -> list[int]:
-        fallback = without_model(candidates, budget)
-        if fallback is not None:
-            return fallback
-        return top_scores(self.cell_values(candidates, rng=rng), budget)
 
     def cell_values(self, candidates: Candidates, *, rng: np.random.Generator) -> np.ndarray:
         """Each candidate's mean MC-dropout mutual information, in nats."""

@@ -15,7 +15,14 @@ from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
-from novelmap.api import Candidates, Cell, UserError, spread_along_path
+from novelmap.api import (
+    AcquisitionRule,
+    AcquisitionTags,
+    Candidates,
+    Cell,
+    UserError,
+    spread_along_path,
+)
 
 #: Cells read and handed to the segmenter at a time: a survey of thousands of
 #: candidates never holds more than this many cells' probabilities (32 cells of
@@ -87,3 +94,29 @@ def without_model(candidates: Candidates, budget: int) -> list[int] | None:
         return None
     where = {c: i for i, c in enumerate(candidates.cells)}
     return sorted(where[c] for c in spread_along_path(list(candidates.cells), budget))
+
+
+def proba_values(
+    candidates: Candidates, reduce: Callable[[np.ndarray], np.ndarray], who: str
+) -> np.ndarray:
+    """``reduce(probabilities)`` ``(N, H, W, K)`` to ``(N,)`` over every candidate, the
+    segmenter's ``predict_proba`` read a batch at a time and checked."""
+    segmenter = candidates.segmenter
+
+    def scores(images: np.ndarray) -> np.ndarray:
+        return reduce(checked_proba(segmenter.predict_proba(images), images, who))
+
+    return per_cell(candidates.read_images, candidates.cells, scores)
+
+
+class TopValues(AcquisitionRule):
+    """A rule that annotates the ``budget`` candidates of highest ``cell_values`` (ties to
+    the cell flown first, NaN last); before any model, the loop's own spread."""
+
+    tags = AcquisitionTags(needs_model=True, cell_values=True)
+
+    def select(self, candidates: Candidates, budget: int, *, rng: np.random.Generator) -> list[int]:
+        fallback = without_model(candidates, budget)
+        if fallback is not None:
+            return fallback
+        return top_scores(self.cell_values(candidates, rng=rng), budget)

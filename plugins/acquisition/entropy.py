@@ -19,14 +19,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import entr
 
-from novelmap.api import AcquisitionRule, AcquisitionTags, Candidates, Configurable
-from novelmap_acquisition.common import (
-    cell_means,
-    checked_proba,
-    per_cell,
-    top_scores,
-    without_model,
-)
+from novelmap.api import Candidates, Configurable
+from novelmap_acquisition.common import TopValues, cell_means, proba_values
 
 
 def pixel_entropy(probs: np.ndarray) -> np.ndarray:
@@ -39,23 +33,9 @@ def mean_entropy(probs: np.ndarray) -> np.ndarray:
     return cell_means(pixel_entropy(probs))
 
 
-class PredictiveEntropy(Configurable, AcquisitionRule):
+class PredictiveEntropy(Configurable, TopValues):
     """The ``budget`` cells of highest mean pixel entropy (module docstring)."""
-
-    tags = AcquisitionTags(needs_model=True, cell_values=True)
-
-    def select(self, candidates: Candidates, budget: int, *, rng: np.random.Generator) -> list[int]:
-        fallback = without_model(candidates, budget)
-        if fallback is not None:
-            return fallback
-        return top_scores(self.cell_values(candidates, rng=rng), budget)
 
     def cell_values(self, candidates: Candidates, *, rng: np.random.Generator) -> np.ndarray:
         """Each candidate's mean pixel entropy, in nats."""
-        segmenter = candidates.segmenter
-
-        def scores(images: np.ndarray) -> np.ndarray:
-            probs = segmenter.predict_proba(images)
-            return mean_entropy(checked_proba(probs, images, "entropy acquisition"))
-
-        return per_cell(candidates.read_images, candidates.cells, scores)
+        return proba_values(candidates, mean_entropy, "entropy acquisition")

@@ -16,14 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from novelmap.api import AcquisitionRule, AcquisitionTags, Candidates, Configurable
-from novelmap_acquisition.common import (
-    cell_means,
-    checked_proba,
-    per_cell,
-    top_scores,
-    without_model,
-)
+from novelmap.api import Candidates, Configurable
+from novelmap_acquisition.common import TopValues, cell_means, proba_values
 
 
 def pixel_margin_score(probs: np.ndarray) -> np.ndarray:
@@ -40,23 +34,9 @@ def mean_margin_score(probs: np.ndarray) -> np.ndarray:
     return cell_means(pixel_margin_score(probs))
 
 
-class SmallestMargin(Configurable, AcquisitionRule):
+class SmallestMargin(Configurable, TopValues):
     """The ``budget`` cells of highest mean ``1 - margin`` (module docstring)."""
-
-    tags = AcquisitionTags(needs_model=True, cell_values=True)
-
-    def select(self, candidates: Candidates, budget: int, *, rng: np.random.Generator) -> list[int]:
-        fallback = without_model(candidates, budget)
-        if fallback is not None:
-            return fallback
-        return top_scores(self.cell_values(candidates, rng=rng), budget)
 
     def cell_values(self, candidates: Candidates, *, rng: np.random.Generator) -> np.ndarray:
         """Each candidate's mean ``1 - margin``."""
-        segmenter = candidates.segmenter
-
-        def scores(images: np.ndarray) -> np.ndarray:
-            probs = segmenter.predict_proba(images)
-            return mean_margin_score(checked_proba(probs, images, "margin acquisition"))
-
-        return per_cell(candidates.read_images, candidates.cells, scores)
+        return proba_values(candidates, mean_margin_score, "margin acquisition")
