@@ -51,32 +51,24 @@ def test_each_example_passes_the_conformance_kit_through_its_entry_point(
     assert re.search(rf"\b{tests} passed\b", out.stdout), out.stdout
 
 
-def test_the_installed_planner_is_listed_with_its_distribution(examples_env):
+@pytest.mark.parametrize(
+    "kind, name, dist, shown",
+    [
+        ("planner", "gradient_ascent", "novelmap-gradient", ["revisit_penalty = 3.0"]),
+        ("acquisition", "ranked_kcenter", "novelmap-kcenter", ["alpha = None", "batch_size = 32"]),
+    ],
+)
+def test_an_installed_plugin_is_listed_with_its_distribution(examples_env, kind, name, dist, shown):
     env, _ = examples_env
-    out = run_python(["-m", "novelmap.cli", "plugins", "--kind", "planner"], env)
+    out = run_python(["-m", "novelmap.cli", "plugins", "--kind", kind], env)
     assert out.returncode == 0, out.stderr
-    [header] = [
-        line
-        for line in out.stdout.splitlines()
-        if line.split()[:2] == ["planner", "gradient_ascent"]
-    ]
-    assert "[novelmap-gradient]" in header
-    assert "revisit_penalty = 3.0" in out.stdout
-
-
-def test_the_installed_acquisition_rule_is_listed_with_its_distribution(examples_env):
-    env, _ = examples_env
-    out = run_python(["-m", "novelmap.cli", "plugins", "--kind", "acquisition"], env)
-    assert out.returncode == 0, out.stderr
-    [header] = [
-        line
-        for line in out.stdout.splitlines()
-        if line.split()[:2] == ["acquisition", "ranked_kcenter"]
-    ]
-    assert "[novelmap-kcenter]" in header
-    assert "alpha = None" in out.stdout and "batch_size = 32" in out.stdout
+    lines = out.stdout.splitlines()
+    [header] = [line for line in lines if line.split()[:2] == [kind, name]]
+    assert f"[{dist}]" in header
+    assert all(text in out.stdout for text in shown)
     # Beside the built-ins, not instead of them.
-    assert any(line.split()[:2] == ["acquisition", "coreset"] for line in out.stdout.splitlines())
+    builtin = {"planner": "ipp", "acquisition": "coreset"}[kind]
+    assert any(line.split()[:2] == [kind, builtin] for line in lines)
 
 
 @pytest.mark.slow
