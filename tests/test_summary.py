@@ -421,3 +421,18 @@ def test_summarize_needs_a_matrix_with_complete_runs(tmp_path):
         summarize(tmp_path)
     with pytest.raises(UserError, match="--target: expected an mIoU between 0 and 1, got 1.5"):
         summarize(tmp_path, target=1.5)
+
+
+def test_a_matrix_under_way_names_ten_runs_left_out_and_counts_the_rest(matrix_dir):
+    import dataclasses
+
+    from novelmap.experiments.summary import MAX_LISTED, summary_markdown
+
+    summary = summarize(matrix_dir)
+    names = [f"planner.name=ipp__seed={i}" for i in range(25)]
+    methods = [dataclasses.replace(summary.methods[0], incomplete=names)]
+    methods += [dataclasses.replace(m, incomplete=[]) for m in summary.methods[1:]]
+    text = summary_markdown(dataclasses.replace(summary, methods=methods))
+    [line] = [x for x in text.splitlines() if x.startswith("Left out, not complete")]
+    assert line.startswith("Left out, not complete (25): planner.name=ipp__seed=0, ")
+    assert f"seed={MAX_LISTED - 1}, and 15 more" in line and f"seed={MAX_LISTED}," not in line

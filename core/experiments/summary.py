@@ -1103,6 +1103,10 @@ def _reference_tables(summary: Summary) -> list[str]:
     return lines + _table(header, rows)
 
 
+#: Runs left out that summary.md names one by one; the rest are counted.
+MAX_LISTED = 10
+
+
 def summary_markdown(summary: Summary) -> str:
     lines = [f"# Summary of {summary.directory}", ""]
     if summary.description:
@@ -1116,7 +1120,13 @@ def summary_markdown(summary: Summary) -> str:
         "",
     ]
     if incomplete:
-        lines += [f"Left out, not complete ({len(incomplete)}): " + ", ".join(incomplete), ""]
+        # A matrix under way leaves most of its runs out: name a few, count the rest.
+        shown = ", ".join(incomplete[:MAX_LISTED])
+        more = len(incomplete) - MAX_LISTED
+        shown += (
+            f", and {more} more (`novelmap matrix FILE --dry-run` lists them)" if more > 0 else ""
+        )
+        lines += [f"Left out, not complete ({len(incomplete)}): {shown}", ""]
     if summary.damaged:
         lines += [
             f"Left out, damaged ({len(summary.damaged)}): " + ", ".join(summary.damaged),
