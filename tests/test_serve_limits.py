@@ -314,3 +314,20 @@ def test_the_limits_are_the_documented_ones_and_are_checked():
     for bad in (0, -1, 1.5, True, "1"):
         with pytest.raises(ValueError, match="Limits.json: expected a number of bytes >= 1"):
             Limits(json=bad)
+
+
+def test_a_compressed_tiff_is_refused_before_its_strips_are_inflated(served, client):
+    import tifffile
+
+    url, service = served
+    sid, images = _flying(client)
+    before = _files(service, sid)
+    body = io.BytesIO()
+    # The cell's own shape, deflated: its tags pass, its strips could inflate without bound.
+    tifffile.imwrite(body, np.zeros((64, 64, 3), np.uint8), compression="zlib")
+    _refused(
+        client.post(images, content=body.getvalue()),
+        415,
+        "image: a TIFF compressed with ADOBE_DEFLATE; the service decodes only uncompressed TIFF",
+    )
+    assert _files(service, sid) == before

@@ -292,6 +292,15 @@ def _load_tiff(data: bytes, what: str, expected: Expected) -> np.ndarray:
             series = tif.series[0]  # what tifffile.imread reads
             shape, dtype = tuple(series.shape), np.dtype(series.dtype)
             expected.check(what, "the TIFF's tags say", shape, dtype)
+            # A compressed strip can inflate far past the size its tags declare before
+            # anything checks it (a deflate bomb): only raw strips are decoded.
+            packed = sorted({p.compression.name for p in series.pages if p.compression != 1})
+            if packed:
+                raise ApiError(
+                    415,
+                    f"{what}: a TIFF compressed with {', '.join(packed)}; the service decodes "
+                    "only uncompressed TIFF (or send PNG or .npy)",
+                )
             return tif.asarray()
     except ApiError:
         raise
