@@ -164,8 +164,21 @@ def test_a_ray_cluster_that_is_not_there_is_one_line_through_the_command(
 # -- 3. SIGTERM stops the pool's workers; what finished is kept, the rest resumes --------------
 
 
-def test_sigterm_raises_terminated_once_and_leaves_a_callers_handler_alone():
+@pytest.fixture
+def default_sigterm():
+    # An earlier test may leave a handler of its own (ray.init installs one in the
+    # driver and keeps it after shutdown): with it, sigterm_interrupts rightly stands
+    # aside, and the SIGTERM below would end pytest.
+    previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def test_sigterm_raises_terminated_once_and_leaves_a_callers_handler_alone(default_sigterm):
     with sigterm_interrupts():
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL  # installed
         with pytest.raises(Terminated):
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(5)  # the handler raises here, at once
