@@ -358,11 +358,21 @@ EXAMPLE_COUNTS = {
     "stability-hard": 10,
     "stability-random": 10,
     "labels": 100,
+    "labels-core": 25,
+    "labels-core-dubai1": 25,
+    "labels-core-dubai4": 25,
     "labels-dubai1": 100,
     "labels-dubai4": 100,
     "labels-dubai5": 100,
 }
-EXAMPLE_OUTPUTS = {"ablation-3seeds": "runs/ablation", "paper-3seeds": "runs/paper"}
+EXAMPLE_OUTPUTS = {
+    "ablation-3seeds": "runs/ablation",
+    "paper-3seeds": "runs/paper",
+    # The core arms write into the full matrices' directories, sharing their runs.
+    "labels-core": "runs/labels",
+    "labels-core-dubai1": "runs/labels-dubai1",
+    "labels-core-dubai4": "runs/labels-dubai4",
+}
 
 
 def test_every_example_matrix_is_listed():
@@ -375,6 +385,14 @@ def test_example_matrices_expand(name, count):
     assert len(expand(matrix)) == count
     assert matrix.output == Path(EXAMPLE_OUTPUTS.get(name, f"runs/{name}"))
     assert matrix.description
+
+
+@pytest.mark.parametrize("world", ["", "-dubai1", "-dubai4"])
+def test_the_core_labels_runs_are_runs_of_the_full_matrix(world):
+    # Same names, same config hashes: either matrix resumes the other's runs.
+    core = {run.name for run in expand(load_matrix(EXAMPLES / f"labels-core{world}.yaml"))}
+    full = {run.name for run in expand(load_matrix(EXAMPLES / f"labels{world}.yaml"))}
+    assert len(core) == 25 and core <= full
 
 
 # The Dubai matrices need the assembled tiles (examples/dubai/), which tests do not have.
