@@ -389,10 +389,13 @@ def test_example_matrices_expand(name, count):
 
 @pytest.mark.parametrize("world", ["", "-dubai1", "-dubai4"])
 def test_the_core_labels_runs_are_runs_of_the_full_matrix(world):
-    # Same names, same config hashes: either matrix resumes the other's runs.
-    core = {run.name for run in expand(load_matrix(EXAMPLES / f"labels-core{world}.yaml"))}
-    full = {run.name for run in expand(load_matrix(EXAMPLES / f"labels{world}.yaml"))}
-    assert len(core) == 25 and core <= full
+    # The same base and settings and a subset of the assignments: the same run names
+    # and config hashes, so either matrix resumes the other's runs.
+    core, full = (load_matrix(EXAMPLES / f"labels{kind}{world}.yaml") for kind in ("-core", ""))
+    assert core.base == full.base and core.output == full.output
+    key = lambda a: json.dumps(a, sort_keys=True)  # noqa: E731
+    assignments = {key(a) for a in expand(core)}
+    assert len(assignments) == 25 and assignments <= {key(a) for a in expand(full)}
 
 
 # The Dubai matrices need the assembled tiles (examples/dubai/), which tests do not have.
