@@ -358,6 +358,7 @@ EXAMPLE_COUNTS = {
     "stability-hard": 10,
     "stability-random": 10,
     "labels": 100,
+    "labels-ceiling": 5,
     "labels-core": 25,
     "labels-core-dubai1": 25,
     "labels-core-dubai4": 25,
@@ -369,6 +370,7 @@ EXAMPLE_OUTPUTS = {
     "ablation-3seeds": "runs/ablation",
     "paper-3seeds": "runs/paper",
     # The core arms write into the full matrices' directories, sharing their runs.
+    "labels-ceiling": "runs/labels",
     "labels-core": "runs/labels",
     "labels-core-dubai1": "runs/labels-dubai1",
     "labels-core-dubai4": "runs/labels-dubai4",
