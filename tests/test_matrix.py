@@ -370,7 +370,6 @@ EXAMPLE_OUTPUTS = {
     "ablation-3seeds": "runs/ablation",
     "paper-3seeds": "runs/paper",
     # The core arms write into the full matrices' directories, sharing their runs.
-    "labels-ceiling": "runs/labels",
     "labels-core": "runs/labels",
     "labels-core-dubai1": "runs/labels-dubai1",
     "labels-core-dubai4": "runs/labels-dubai4",

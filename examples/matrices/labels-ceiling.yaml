@@ -1,6 +1,7 @@
 # Labels that count (issue 23): the ceiling alone, the segmenter trained on every
 # survey cell, all labelled, in one mission, for each seed; named and hashed as in
-# labels.yaml (whose include it is) and written into the same directory.
+# labels.yaml (whose include it is); its own directory, since the two matrices share
+# no run (a matrix resumes only into a directory holding some of its own runs).
 #
 #   novelmap matrix examples/matrices/labels-ceiling.yaml --workers 1 --resume
 description: >-
@@ -29,4 +30,4 @@ include:
     acquisition.name: novelty_diversity
     missions.annotation_budget: null
     missions.count: 1
-output: runs/labels
+output: runs/labels-ceiling
