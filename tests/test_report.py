@@ -137,3 +137,14 @@ def test_report_cuts_each_map_on_its_own_grid(tmp_path):
     # Without a missions section the default cell (128 px) leaves no cell of 64 x 96 px.
     with pytest.raises(UserError):
         _grid(world, {})
+
+
+def test_legend_columns_fit_the_longest_label():
+    from novelmap.experiments.report import _legend_columns
+
+    short = ["ipp", "random walk", "lawnmower"]
+    assert _legend_columns(short, 12.0, 10.0, 3) == 3  # short labels: as many as allowed
+    long = ["acquisition=novelty_diversity, candidates=flown, planner=random_walk (n=4)"] * 12
+    # 864 pt of width, 0.55 * 8 pt * 76 characters + 40 pt = 374 pt a column: 2 fit.
+    assert _legend_columns(long, 12.0, 8.0, 4) == 2
+    assert _legend_columns(long * 2, 3.0, 8.0, 4) == 1  # never fewer than one

@@ -309,11 +309,19 @@ def miou_figure(series: Sequence[Series]):
         handles,
         labels,
         loc="outside lower center",
-        ncol=max(1, min(len(labels), 4 if many else 3)),
+        ncol=_legend_columns(labels, fig.get_figwidth(), 8.0 if many else 10.0, 4 if many else 3),
         frameon=False,
         fontsize="small" if many else None,
     )
     return fig
+
+
+def _legend_columns(labels: Sequence[str], width_in: float, font_pt: float, most: int) -> int:
+    """As many legend columns as fit the figure's width with the longest label (a
+    character about 0.55 em wide, 40 pt for the marker and the gap), at most ``most``."""
+    longest = max((len(label) for label in labels), default=1)
+    fit = int(width_in * 72 // (0.55 * font_pt * longest + 40))
+    return max(1, min(len(labels), most, fit))
 
 
 def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, path: Path) -> Path:
