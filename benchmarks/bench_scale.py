@@ -37,7 +37,7 @@ from common import current_rss_mb, peak_rss_mb
 
 from novelmap import hookimpl
 from novelmap.interfaces import MapData, World, WorldSource
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.registry import Registry, make_plugin_manager
 from novelmap_worlds.synthetic import SyntheticWorld
 

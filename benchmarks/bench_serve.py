@@ -9,7 +9,7 @@ the collected cells, a retrain, then mission 2 with ``ipp`` and kNN scoring
 of every image, 200 moves long, each step timed from the
 moment the client sends the ``.npy`` image to the moment it has parsed the
 next waypoint. The baselines, from the same run: the server's own
-in-process time to score the image (``MissionLoop.observation``: FCN embed,
+in-process time to score the image (``mission.fly.observe``: FCN embed,
 kNN search, heatmap mean and gradient), which every step reports, and the
 unscored steps of mission 1. Budget: 100 ms at the 95th percentile.
 """

@@ -16,7 +16,7 @@ def run(config, *, out=None, overrides=(), progress=False, fresh=False):
     Returns the ``RunResult`` (per-mission metrics and the run directory). A
     run directory holding an interrupted run of the same config is resumed.
     """
-    from novelmap.pipeline import run_pipeline
+    from novelmap.mission.run import run_pipeline
 
     return run_pipeline(config, out=out, overrides=overrides, progress=progress, fresh=fresh)
 

@@ -370,8 +370,8 @@ class MissionMemory:
     gradient ``(d_row, d_col)`` observed there (NaN where never observed).
     ``mission``: the mission that made the observation, 0 where none did.
 
-    The pipeline (``novelmap.pipeline.MissionLoop``) keeps it: every scored
-    observation of a mission is remembered as it is made (an observation
+    The pipeline keeps it in its mission state (``novelmap.mission.base.MissionState``):
+    every scored observation of a mission is remembered (an observation
     without a finite novelty is not, so the cell keeps what it had), cells
     enter ``annotated`` when they enter the pool, and the mission's
     ``state/memory.npz`` stores it for resuming. Mission 1 starts from

@@ -5,8 +5,6 @@ implements the reporter hooks (``novelmap.hookspecs``), registered on the plugin
 manager for one run by whoever shows progress (``novelmap run`` without ``-q``,
 ``run_pipeline(progress=True)``) with :func:`terminal_reporter`, and
 unregistered afterwards, as pytest registers its ``terminalreporter``.
-:class:`Progress` is the same line driven by direct calls, for code that runs a
-``MissionLoop`` by hand (the planner service passes a disabled one).
 
 When standard error is not a terminal (a log file, a pipe, CI), a redrawn
 line would write a carriage-return frame for every flight step and epoch into
@@ -179,17 +177,6 @@ def progress_bar(total: int, desc: str, initial: int = 0, unit: str = "it"):
     return tqdm(
         total=total, initial=initial, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True
     )
-
-
-class Progress(TerminalReporter):
-    """The terminal line driven by direct calls, open from construction; disabled, it
-    shows nothing (``Progress(0, enabled=False)`` is a silent ``MissionLoop`` sink)."""
-
-    def __init__(self, total_missions: int, enabled: bool = True, desc: str = "missions") -> None:
-        super().__init__(desc)
-        self.enabled = enabled
-        if enabled:
-            self.open(total_missions)
 
 
 @contextlib.contextmanager

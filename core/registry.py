@@ -48,15 +48,13 @@ class Registry:
     def __init__(self, pm: pluggy.PluginManager, provided_by: dict[str, str] | None = None) -> None:
         self.pm = pm
         self._specs: dict[str, dict[str, PluginSpec]] = {k: {} for k in KINDS}
-        provided_by = provided_by or {}
-        for plugin in pm.get_plugins():
-            name = pm.get_name(plugin)
-            dist = provided_by.get(name, name)
-            # Call each kind's hook for this one plugin so each spec knows its distribution.
-            others = [p for p in pm.get_plugins() if p is not plugin]
-            for kind in PLUGIN_KINDS:
-                caller = pm.subset_hook_caller(kind.hook, remove_plugins=others)
-                caller(register=self._registrar(kind.name, dist))
+        for kind in PLUGIN_KINDS:
+            call_registration_hook(
+                pm,
+                kind.hook,
+                lambda _plugin, dist, kind=kind.name: self._registrar(kind, dist),
+                provided_by or {},
+            )
 
     def _registrar(self, kind: str, dist: str):
         def register(
@@ -65,9 +63,7 @@ class Registry:
             params: type[BaseModel] | None = None,
             description: str = "",
         ) -> None:
-            if name in self._specs[kind]:
-                prev = self._specs[kind][name].distribution
-                raise RuntimeError(f"{kind} plugin {name!r} registered twice ({prev} and {dist})")
+            check_new_name(self._specs[kind], name, f"{kind} plugin", dist, "distribution")
             declared = _declared_params(factory)
             if params is None:
                 params = declared or NoParams
@@ -107,6 +103,41 @@ class Registry:
 
     def build(self, kind: str, name: str, params: BaseModel | dict | None = None) -> Any:
         return self.get(kind, name).build(params)
+
+
+def call_registration_hook(
+    pm: pluggy.PluginManager,
+    hook: str,
+    registrar: Callable[[str, str], Callable[..., None]],
+    provided_by: dict[str, str],
+) -> None:
+    """Call the registration hook ``hook`` once for each plugin on ``pm``, with
+    ``register=registrar(plugin name, distribution)``, so that every spec knows the
+    plugin and the distribution that registered it (the plugin's name where no
+    entry point provided it). Every plugin kind's registry is filled this way, the
+    experiment application's executors (``novelmap_register_executors``) too."""
+    plugins = pm.get_plugins()
+    for plugin in plugins:
+        name = pm.get_name(plugin) or "?"
+        others = [p for p in plugins if p is not plugin]
+        caller = pm.subset_hook_caller(hook, remove_plugins=others)
+        caller(register=registrar(name, provided_by.get(name, name)))
+
+
+def check_new_name(specs: dict[str, Any], name: str, what: str, by: str, field: str) -> None:
+    """Refuse a second registration of ``name`` among ``specs`` (``RuntimeError`` naming
+    both registrants: the earlier spec's attribute ``field`` and ``by``)."""
+    if name in specs:
+        prev = getattr(specs[name], field)
+        raise RuntimeError(f"{what} {name!r} registered twice ({prev} and {by})")
+
+
+def entry_point_distributions() -> dict[str, str]:
+    """The distribution of every entry point of the ``novelmap`` group, by its name."""
+    return {
+        ep.name: ep.dist.name if ep.dist is not None else "?"
+        for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+    }
 
 
 def _declared_params(factory: Callable[..., Any]) -> type[BaseModel] | None:

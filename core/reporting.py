@@ -1,10 +1,9 @@
 """The reporter hooks as the pipeline calls them, and plugins registered for one run.
 
-:class:`RunEvents` is what a pipeline run reports through: the mission loop
-calls its :meth:`~RunEvents.mission`, :meth:`~RunEvents.step`,
-:meth:`~RunEvents.phase` and :meth:`~RunEvents.epoch` (the methods a silent
-``novelmap.progress.Progress`` has too, see :class:`MissionEvents`), and the run
-its ``run_started``/``mission_finished``/``run_finished``; each becomes a call of
+:class:`RunEvents` is what a pipeline run reports through: the mission steps
+call its :meth:`~RunEvents.mission`, :meth:`~RunEvents.step`,
+:meth:`~RunEvents.phase` and :meth:`~RunEvents.epoch` (see :class:`MissionEvents`),
+and the run its ``run_started``/``mission_finished``/``run_finished``; each becomes a call of
 the reporter hook of ``novelmap.hookspecs`` on the plugin manager, under
 ``plugin_checks.guard``, so that a reporter that raises is a ``PluginError``
 naming the hook. Whatever is registered on the plugin manager receives them: the

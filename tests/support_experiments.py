@@ -303,7 +303,7 @@ def interrupted_run(
     ``registry`` (novelmap's by default) is left as it was."""
     import pytest
 
-    from novelmap.pipeline import run_pipeline
+    from novelmap.mission.run import run_pipeline
     from novelmap.registry import get_registry
 
     registry = registry or get_registry()

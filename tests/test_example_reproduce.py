@@ -9,7 +9,7 @@ from pathlib import Path
 
 from support_experiments import TINY_PIPELINE
 
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "reproduce.py"
 spec = importlib.util.spec_from_file_location("reproduce", SCRIPT)

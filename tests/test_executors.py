@@ -17,6 +17,7 @@ from support_experiments import (
 
 from novelmap.errors import UserError
 from novelmap.experiments import builtin_executors
+from novelmap.experiments.executor_registry import executor_specs, make_executor
 from novelmap.experiments.executors import (
     FAILED,
     Executor,
@@ -24,8 +25,6 @@ from novelmap.experiments.executors import (
     RayExecutor,
     RunTask,
     execute_run,
-    executor_specs,
-    make_executor,
     record_failure,
     threads_per_run,
     worker_env,

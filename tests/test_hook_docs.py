@@ -22,7 +22,7 @@ import pytest
 from novelmap import hookspecs
 from novelmap.experiments import hookspecs as experiment_hookspecs
 from novelmap.grid import Grid
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.registry import Registry, new_plugin_manager
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -274,7 +274,8 @@ def test_the_example_plugin_declares_its_own_hook(doc_registry):
 
 
 def test_the_example_executor_is_registered_and_runs_tasks(doc_registry, tmp_path):
-    from novelmap.experiments.executors import RunTask, executor_specs, make_executor
+    from novelmap.experiments.executor_registry import executor_specs, make_executor
+    from novelmap.experiments.executors import RunTask
     from novelmap.results import LOG
 
     assert list(executor_specs(doc_registry.pm)) == ["local", "ray", "serial"]

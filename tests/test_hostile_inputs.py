@@ -107,7 +107,7 @@ class Ctx:
         import novelmap.experiments.matrix
         import novelmap.experiments.report
         import novelmap.experiments.summary
-        import novelmap.pipeline
+        import novelmap.mission.run
         import novelmap.preflight  # noqa: F401
         import novelmap.registry as registry_module
 
@@ -1269,7 +1269,7 @@ PARAMS = [
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory) -> Path:
     """A real finished 2-mission run of the tiny config (made once per module)."""
-    from novelmap.pipeline import run_pipeline
+    from novelmap.mission.run import run_pipeline
 
     out = tmp_path_factory.mktemp("finished") / "run"
     result = run_pipeline(sh.tiny(), out=out)

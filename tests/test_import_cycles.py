@@ -11,8 +11,8 @@ points at the submodule ``package.name`` where there is one, else at the
 package.
 
 A cycle that a function-level ("lazy") import closes is legal Python, but it
-hides a dependency that points the wrong way; the second test allows only the
-few listed below, each for its reason.
+hides a dependency that points the wrong way; the second test fails on any
+(``KNOWN_LAZY_CYCLES`` is empty, and a cycle added to it needs its reason).
 """
 
 from __future__ import annotations
@@ -27,12 +27,7 @@ PACKAGE = "novelmap"
 
 #: Cycles closed by an import inside a function, known and allowed, each with why it
 #: is harmless. A cycle found must lie within one of these (fixing one is welcome).
-KNOWN_LAZY_CYCLES = [
-    # The built-in executors' entry-point module imports the executors only when a
-    # matrix builds one (entry points load cheaply); `executor_specs` registers that
-    # module on a plugin manager built without it.
-    frozenset({"novelmap.experiments.builtin_executors", "novelmap.experiments.executors"}),
-]
+KNOWN_LAZY_CYCLES: list[frozenset[str]] = []
 
 Edges = dict[str, dict[str, int]]  # module -> imported module -> line of the import
 

@@ -48,15 +48,16 @@ print("ok", len(sys.argv) - 1)
 
 
 def kernel_modules() -> list[str]:
+    """Every module of the kernel: ``core/`` and its packages but the experiments'."""
     names = ["novelmap"]
-    for path in sorted(CORE.glob("*.py")):
-        if path.stem not in ("__init__", "__main__"):  # __main__ runs the CLI
-            names.append(f"novelmap.{path.stem}")
-    for package in ("serve", "testing"):
-        names.append(f"novelmap.{package}")
-        for path in sorted((CORE / package).glob("*.py")):
-            if path.stem != "__init__":
-                names.append(f"novelmap.{package}.{path.stem}")
+    for path in sorted(CORE.rglob("*.py")):
+        parts = path.relative_to(CORE).with_suffix("").parts
+        if parts[0] == "experiments" or parts == ("__main__",):  # __main__ runs the CLI
+            continue
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        if parts:
+            names.append(".".join(("novelmap", *parts)))
     return names
 
 
@@ -76,7 +77,7 @@ def _python(script: str, *args: str, **env: str) -> subprocess.CompletedProcess:
 
 def test_the_kernel_modules_are_all_listed():
     names = kernel_modules()
-    for expected in ("novelmap.pipeline", "novelmap.config", "novelmap.results", "novelmap.cli"):
+    for expected in ("novelmap.mission.run", "novelmap.config", "novelmap.results", "novelmap.cli"):
         assert expected in names
     assert not any(name.startswith("novelmap.experiments") for name in names)
 

@@ -66,7 +66,7 @@ def test_the_executor_example_uses_the_plugin_api_and_runs_a_matrix(tmp_path):
 
     from novelmap import hookspecs as kernel_hookspecs
     from novelmap.experiments import hookspecs
-    from novelmap.experiments.executors import executor_specs, make_executor
+    from novelmap.experiments.executor_registry import executor_specs, make_executor
 
     (code,) = re.findall(r"```python\n(.*?)```", _section("Executors"), flags=re.DOTALL)
     imported = [

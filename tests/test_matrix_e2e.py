@@ -9,7 +9,7 @@ import yaml
 from support_worlds import write_png_header
 
 from novelmap.experiments.cli import add_commands
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.results import FAILED, LOG, RunStore
 
 pytestmark = pytest.mark.slow

@@ -27,7 +27,7 @@ PREFIX = "novelmap: error: "
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory) -> Path:
     """A real finished 2-mission run of the tiny config, made once."""
-    from novelmap.pipeline import run_pipeline
+    from novelmap.mission.run import run_pipeline
 
     out = tmp_path_factory.mktemp("finished") / "run"
     run_pipeline(sh.tiny(), out=out)

@@ -8,7 +8,7 @@ from support_experiments import TINY_PIPELINE as TINY
 from support_experiments import interrupted_run, without_times
 from support_segmenters import registry_with_nearest_mean
 
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 
 
 @pytest.fixture(scope="module")

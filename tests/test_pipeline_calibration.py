@@ -8,7 +8,7 @@ from support_worlds import rit18_arrays, write_png
 
 from novelmap.calibration import novelty_thresholds
 from novelmap.grid import Grid
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap_novelty_random.estimator import RandomNovelty
 
 

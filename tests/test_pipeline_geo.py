@@ -6,7 +6,7 @@ import numpy as np
 import rasterio
 from rasterio.transform import from_origin
 
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 
 CRS = "EPSG:32640"  # UTM 40N (Dubai)
 TRANSFORM = from_origin(500000.0, 2700000.0, 0.5, 0.5)  # 0.5 m pixels, north up

@@ -14,7 +14,7 @@ from support_segmenters import NearestMeanPlugin
 from novelmap import hookimpl
 from novelmap.annotation import spread_along_path
 from novelmap.interfaces import Cell, MissionMemory, Planner
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.registry import Registry, make_plugin_manager
 from novelmap.serve import prepare
 from novelmap.serve.codec import npy_bytes
@@ -239,7 +239,7 @@ def test_the_service_remembers_what_run_remembers_and_after_a_restart(whole, tmp
             opened = session.open_mission(None, None, None)
             assert _images(session, n, opened["next"], world, grid, 99) is None
             assert _end(session, n, world, grid)["path"] == path_of(n)
-        _same_memory(session.loop.mission_memory(), memory_npz(whole.run_dir, 2))
+        _same_memory(session.state.mission_memory(), memory_npz(whole.run_dir, 2))
         # Mission 3, flown with that memory, is cut short by a restart after two images.
         opened = session.open_mission(None, None, None)
         cell = _images(session, 3, opened["next"], world, grid, 2)
@@ -254,14 +254,15 @@ def test_the_service_remembers_what_run_remembers_and_after_a_restart(whole, tmp
         session = service.session(sid)
         assert _images(session, 3, session.mission_view(3)["at"], world, grid, 99) is None
         assert _end(session, 3, world, grid)["path"] == path_of(3)
-        _same_memory(session.loop.mission_memory(), memory_npz(whole.run_dir, 3))
+        _same_memory(session.state.mission_memory(), memory_npz(whole.run_dir, 3))
     finally:
         service.close()
         store.unlock()
     service, store = prepare(config, state=tmp_path / "state", registry=registry())
     try:
-        loop = service.session(sid)._runtime()
-        _same_memory(loop.mission_memory(), memory_npz(whole.run_dir, 3))
+        session = service.session(sid)
+        session._runtime()
+        _same_memory(session.state.mission_memory(), memory_npz(whole.run_dir, 3))
     finally:
         service.close()
         store.unlock()

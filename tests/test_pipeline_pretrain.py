@@ -6,7 +6,7 @@ import pytest
 
 from novelmap import hookimpl
 from novelmap.errors import UserError
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.registry import get_registry
 
 

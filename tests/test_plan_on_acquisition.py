@@ -11,7 +11,7 @@ from support_experiments import TINY_PIPELINE
 
 from novelmap.api import AcquisitionRule, AcquisitionTags, Candidates, hookimpl
 from novelmap.errors import UserError
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.registry import Registry, make_plugin_manager
 from novelmap_planners.oracle import OraclePlanner
 

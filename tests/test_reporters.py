@@ -23,15 +23,14 @@ from novelmap import cli, hookimpl, registry
 from novelmap.errors import PluginError, UserError
 from novelmap.experiments import builtin_executors
 from novelmap.experiments.cli import add_commands
+from novelmap.experiments.executor_registry import executor_specs, make_executor
 from novelmap.experiments.executors import (
     Executor,
     execute_run,
-    executor_specs,
-    make_executor,
     pipeline_run,
 )
 from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.progress import TERMINAL_REPORTER, TerminalReporter
 from novelmap.registry import get_registry
 from novelmap.reporting import registered

@@ -97,7 +97,7 @@ def test_run_json_records_the_thread_count_the_run_computed_with(tmp_path):
     import torch
     from support_experiments import TINY_PIPELINE
 
-    from novelmap.pipeline import run_pipeline
+    from novelmap.mission.run import run_pipeline
 
     config = {**TINY_PIPELINE, "missions": {**TINY_PIPELINE["missions"], "count": 1}}
     result = run_pipeline(config, out=tmp_path / "run")

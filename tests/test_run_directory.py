@@ -13,7 +13,7 @@ import yaml
 from support_experiments import TINY_PIPELINE, without_times
 
 from novelmap.errors import DamagedRunError, UserError
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.results import CRASH_ENV, MARKER, RunStore
 
 #: The tiny pipeline, three missions.

@@ -25,7 +25,7 @@ import pytest
 import yaml
 
 from novelmap.config import load_config
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.preflight import preflight
 from novelmap.registry import get_registry
 from novelmap.serve.codec import npy_bytes, npz_bytes

@@ -7,7 +7,7 @@ from support_experiments import TINY_PIPELINE as TINY
 from novelmap.evaluation import evaluate_map
 from novelmap.grid import Grid
 from novelmap.interfaces import MapData
-from novelmap.pipeline import run_pipeline
+from novelmap.mission.run import run_pipeline
 from novelmap.registry import get_registry
 from novelmap.scoring import NoveltyField, score_map
 from novelmap.shared_forward import SharedForward

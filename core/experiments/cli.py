@@ -30,7 +30,8 @@ EXIT_INTERRUPTED = 130
 
 
 def cmd_matrix(args: argparse.Namespace) -> int:
-    from novelmap.experiments.executors import Terminated, make_executor
+    from novelmap.experiments.executor_registry import make_executor
+    from novelmap.experiments.executors import Terminated
     from novelmap.experiments.matrix import dry_run_lines, load_matrix, resolve_runs, run_matrix
 
     matrix = load_matrix(args.config, output=args.out)
@@ -119,7 +120,7 @@ class _ListExecutors(argparse.Action):
 
     def __call__(self, parser, namespace, values, option_string=None):
         from novelmap.errors import UserError
-        from novelmap.experiments.executors import executor_specs
+        from novelmap.experiments.executor_registry import executor_specs
 
         try:
             specs = executor_specs()

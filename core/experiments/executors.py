@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import importlib.metadata
 import logging
 import multiprocessing
 import os
@@ -60,13 +59,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 import novelmap
-from novelmap.errors import DamagedRunError, PluginError, UserError
+from novelmap.errors import DamagedRunError, UserError
 from novelmap.reporting import registered
 from novelmap.results import FAILED, RunStore, write_text
 from novelmap.threads import THREAD_ENV, torch_threads
 
 if TYPE_CHECKING:
-    import pluggy
+    pass
 
 #: Set in every worker process's environment unless the driver's sets it.
 WORKER_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
@@ -121,7 +120,7 @@ class _MissionLog:
 
 def pipeline_run(config: dict[str, Any], run_dir: str) -> None:
     """The default run function: ``run_pipeline`` into ``run_dir`` (resuming what is there)."""
-    from novelmap.pipeline import run_pipeline
+    from novelmap.mission.run import run_pipeline
     from novelmap.registry import get_registry
 
     registry = get_registry()
@@ -638,86 +637,3 @@ def start_ray(ray, address: str | None = None, cores: int | None = None) -> None
             "--executor local --workers N for the process pool, or retry once the "
             "machine is less busy"
         ) from exc
-
-
-# -- the registered executors ---------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ExecutorSpec:
-    """One registered executor: its ``--executor`` name, factory and description, the
-    plugin that registered it (its name in the plugin manager) and the distribution
-    that provided that plugin (the plugin's name where it came from no entry point)."""
-
-    name: str
-    factory: Callable[..., Executor]
-    description: str
-    plugin: str
-    distribution: str
-
-    def build(self, workers: int | None = None, address: str | None = None) -> Executor:
-        """``factory(workers=workers, address=address)``, checked to be an ``Executor``."""
-        executor = self.factory(workers=workers, address=address)
-        if not isinstance(executor, Executor):
-            raise PluginError(
-                f"its factory returned {type(executor).__name__}, not a novelmap.api.Executor",
-                plugin=f"executor {self.name!r} (plugin {self.plugin!r})",
-            )
-        return executor
-
-
-def executor_specs(pm: pluggy.PluginManager | None = None) -> dict[str, ExecutorSpec]:
-    """Every executor registered through ``novelmap_register_executors``, by name (sorted).
-
-    ``pm`` defaults to the process-wide registry's plugin manager, where the
-    built-in executors come in through their entry point; a plugin manager
-    without them (one built by hand) gets the hooks and the built-in plugin now.
-    """
-    from novelmap.experiments import builtin_executors, hookspecs
-    from novelmap.registry import ENTRY_POINT_GROUP, get_registry
-
-    if pm is None:
-        pm = get_registry().pm
-    hookspecs.add_to(pm)
-    if not pm.is_registered(builtin_executors):
-        free = pm.get_plugin(builtin_executors.PLUGIN_NAME) is None
-        pm.register(builtin_executors, name=builtin_executors.PLUGIN_NAME if free else None)
-    provided_by = {
-        ep.name: ep.dist.name if ep.dist is not None else "?"
-        for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
-    }
-    specs: dict[str, ExecutorSpec] = {}
-    for plugin in pm.get_plugins():
-        # Called for this one plugin, so that each spec knows the plugin that made it.
-        name = pm.get_name(plugin) or "?"
-        others = [p for p in pm.get_plugins() if p is not plugin]
-        caller = pm.subset_hook_caller("novelmap_register_executors", remove_plugins=others)
-        caller(register=_registrar(specs, name, provided_by.get(name, name)))
-    return dict(sorted(specs.items()))
-
-
-def _registrar(
-    specs: dict[str, ExecutorSpec], plugin: str, distribution: str
-) -> Callable[..., None]:
-    def register(name: str, factory: Callable[..., Executor], description: str = "") -> None:
-        if name in specs:
-            prev = specs[name].plugin
-            raise RuntimeError(
-                f"executor {name!r} registered twice (plugins {prev!r} and {plugin!r})"
-            )
-        specs[name] = ExecutorSpec(name, factory, description, plugin, distribution)
-
-    return register
-
-
-def make_executor(
-    name: str,
-    workers: int | None = None,
-    ray_address: str | None = None,
-    pm: pluggy.PluginManager | None = None,
-) -> Executor:
-    """The registered executor ``name`` (``--executor``) with ``--workers`` and ``--ray-address``."""
-    specs = executor_specs(pm)
-    if name not in specs:
-        raise UserError(f"--executor: expected one of {', '.join(specs)}, got {name!r}")
-    return specs[name].build(workers, ray_address)

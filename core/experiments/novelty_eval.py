@@ -35,7 +35,7 @@ from novelmap.errors import UserError
 from novelmap.grid import Grid
 from novelmap.interfaces import LabelledPool, plugin_tags
 from novelmap.metrics import aupr, auroc, fpr_at_tpr
-from novelmap.pipeline import pretraining_images
+from novelmap.mission.learn import pretraining_images
 from novelmap.registry import PluginSpec, Registry, get_registry
 from novelmap.results import json_safe, write_json, write_text
 from novelmap.scoring import score_map

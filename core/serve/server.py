@@ -22,9 +22,8 @@ from typing import Any
 
 from novelmap.config import load_config
 from novelmap.errors import UserError
-from novelmap.pipeline import MissionLoop, load_world
+from novelmap.mission.build import build_components, load_world
 from novelmap.preflight import preflight
-from novelmap.progress import Progress
 from novelmap.registry import Registry, get_registry
 from novelmap.serve.codec import Limits
 from novelmap.serve.store import StateStore
@@ -137,7 +136,7 @@ def prepare(
                 torch.set_num_threads(cfg.threads)  # for the service's lifetime
             world = load_world(cfg, registry, plan)
             # A plugin that cannot even be built is found now, not at the first session.
-            MissionLoop(cfg, registry, None, Progress(0, enabled=False), plan, world=world)
+            build_components(cfg, registry, plan, world=world)
             store.begin(cfg.to_dict(), cfg.config_hash(), __version__)
             service = Service(cfg, registry, plan, world, store, limits)
         except BaseException:

@@ -2,19 +2,20 @@
 
 A session is one active-learning run at a site, as ``novelmap run`` would do
 it, except that the images come from the drone and the labels from the
-user. It holds a ``MissionLoop`` (the segmenter, the novelty estimator and
-the planners of the config) and drives it with the pipeline's own pieces:
+user. It holds the run's components (``mission.base.Components``: the
+segmenter, the novelty estimator and the planners of the config) and the
+mission state, and composes the pipeline's own steps (``novelmap.mission``):
 
-* open mission N: ``MissionLoop.plan_mission`` (planner, start, energy,
+* open mission N: ``mission.plan.plan_mission`` (planner, start, energy,
   thresholds, the rng derived from the seed) and ``flight.Flight.start``;
-* an image at the current cell: ``MissionLoop.observation`` (the novelty
+* an image at the current cell: ``mission.fly.observe`` (the novelty
   heatmap, its mean and gradient), ``Flight.advance`` (the planner's next
-  cell under the flight rules) and ``MissionLoop.remember`` (the mission
+  cell under the flight rules) and ``MissionState.remember`` (the mission
   memory the next missions' planners get);
-* end the mission: ``MissionLoop.new_cells`` (the cells to annotate, under
+* end the mission: ``mission.select.new_cells`` (the cells to annotate, under
   ``missions.annotation_budget`` ranked by what the drone observed) and the
   planners' ``state_dict``;
-* retrain: ``MissionLoop.learn`` (fit, refit, rescore, calibrate) in the
+* retrain: ``mission.learn.learn`` (fit, refit, rescore, calibrate) in the
   service's background thread; :meth:`Service.close` (SIGTERM) stops it at its
   next safe point (an epoch's end, a phase's start) and waits for it, so the
   process never exits while it runs; what it did not commit is redone after a
@@ -28,7 +29,7 @@ the heatmaps of a mission in flight through a fresh ``Flight``, so that it
 continues where the drone is. The mission memory is rebuilt the same way:
 the stored heatmaps of every mission, each in threshold units of the alpha
 and beta its mission flew with (stored with the mission), go through
-``MissionLoop.remember_at`` in the order they were taken.
+``MissionState.remember`` in the order they were taken.
 """
 
 from __future__ import annotations
@@ -49,10 +50,16 @@ from novelmap.errors import PluginError, UserError
 from novelmap.flight import Flight
 from novelmap.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, World
-from novelmap.pipeline import MissionLoop, MissionPlan, observation_from_heatmap
+from novelmap.mission.base import Components, MissionPlan, MissionState
+from novelmap.mission.build import build_components, initial_state
+from novelmap.mission.commit import planner_state, save_segmenter
+from novelmap.mission.fly import observation_from_heatmap, observe
+from novelmap.mission.learn import learn
+from novelmap.mission.plan import plan_mission
+from novelmap.mission.restore import load_planners, load_segmenter, restore_novelty
+from novelmap.mission.select import new_cells
 from novelmap.plugin_checks import one_line
 from novelmap.preflight import RunPlan
-from novelmap.progress import Progress
 from novelmap.registry import Registry
 from novelmap.results import json_safe
 from novelmap.serve.codec import Limits, check_labels, decode_image
@@ -256,13 +263,15 @@ class Service:
 
 
 class Session:
-    """One session: its committed data (``session.json``) and, once used, its live loop."""
+    """One session: its committed data (``session.json``) and, once used, its live
+    components and mission state."""
 
     def __init__(self, service: Service, sid: str, data: dict[str, Any]) -> None:
         self.service, self.sid, self.data = service, sid, data
         self.store = service.store
         self.lock = threading.RLock()
-        self.loop: MissionLoop | None = None
+        self.parts: Components | None = None
+        self.state: MissionState | None = None
         self.plan: MissionPlan | None = None
         self.flight: Flight | None = None
         self._index()
@@ -282,7 +291,7 @@ class Session:
 
     def _forget(self) -> None:
         """Drop the live state and read the committed one back (after a failed event)."""
-        self.loop = self.plan = self.flight = None
+        self.parts = self.state = self.plan = self.flight = None
         self.data = self.store.read_session(self.sid)
         self._index()
 
@@ -290,50 +299,63 @@ class Session:
         return lambda problem: self.store.damaged(f"sessions/{self.sid}/{what}", problem)
 
     # -- the live loop ------------------------------------------------------------------
-    def _runtime(self) -> MissionLoop:
-        """The session's loop, built and restored from the committed state on first use."""
-        if self.loop is not None:
-            return self.loop
+    def _runtime(self) -> Components:
+        """The session's components, built and its state restored from the committed
+        state on first use (``self.state``)."""
+        if self.parts is not None:
+            return self.parts
         svc, data = self.service, self.data
-        loop = MissionLoop(
-            svc.config, svc.registry, None, Progress(0, enabled=False), svc.plan, world=svc.world
-        )
-        loop.pool_cells = list(self.collected)
+        parts = build_components(svc.config, svc.registry, svc.plan, world=svc.world)
+        state = initial_state(parts).with_pool(self.collected)
         if data["planners"] is not None:
-            loop.load_planners(data["planners"], self._damaged("session.json (planners)"))
+            load_planners(parts, data["planners"], self._damaged("session.json (planners)"))
         model = data["model"]
         if model is not None:
             checkpoint = self.store.path(self.sid, f"{model['dir']}/segmenter.pt")
             if not checkpoint.is_file():
                 raise self.store.damaged(checkpoint.relative_to(self.store.root), "missing")
-            loop.load_segmenter(checkpoint, self._damaged(f"{model['dir']}/segmenter.pt"))
-            loop.restore_novelty(
-                model["mission"], self._pool(model["pool"]), (model["alpha"], model["beta"])
+            state = load_segmenter(
+                parts, state, checkpoint, self._damaged(f"{model['dir']}/segmenter.pt")
+            )
+            state = restore_novelty(
+                parts,
+                state,
+                model["mission"],
+                self._pool(model["pool"]),
+                (model["alpha"], model["beta"]),
             )
         for m in self.data["missions"]:
             if m["state"] not in OPEN:
-                self._remember(loop, m)
+                state = self._remember(state, m)
         current = self._current()
         if current is not None:
-            self.plan, self.flight = self._replay(loop, current)
-        self.loop = loop
-        return loop
+            self.plan, self.flight, state = self._replay(parts, state, current)
+        self.parts, self.state = parts, state
+        return parts
 
-    def _remember(self, loop: MissionLoop, m: dict[str, Any]) -> None:
-        """Put what the drone observed in closed mission ``m`` back into the loop's memory."""
+    def _remember(self, state: MissionState, m: dict[str, Any]) -> MissionState:
+        """``state`` with what the drone observed in closed mission ``m`` remembered."""
         thresholds = m.get("thresholds")
         if not m["scored"] or thresholds is None:
             # Unscored, or stored before missions kept their thresholds: nothing to remember.
-            return
+            return state
         thresholds = (float(thresholds[0]), float(thresholds[1]))
-        for k in range(m["steps"]):
-            heat = self.store.read_array(self.sid, self._heat_name(m["mission"], k))
-            observation = observation_from_heatmap(_cell(m["path"][k]), 0, heat)
-            loop.remember_at(m["mission"], thresholds, observation)
+        observations = [
+            observation_from_heatmap(
+                _cell(m["path"][k]),
+                0,
+                self.store.read_array(self.sid, self._heat_name(m["mission"], k)),
+            )
+            for k in range(m["steps"])
+        ]
+        return state.remember(m["mission"], thresholds, observations)
 
-    def _replay(self, loop: MissionLoop, m: dict[str, Any]) -> tuple[MissionPlan, Flight]:
-        """The flight of an open mission, rebuilt from its stored heatmaps."""
-        plan = loop.plan_mission(m["mission"], start=_cell(m["home"]), energy=m["energy"])
+    def _replay(
+        self, parts: Components, state: MissionState, m: dict[str, Any]
+    ) -> tuple[MissionPlan, Flight, MissionState]:
+        """The flight of an open mission, rebuilt from its stored heatmaps, and the state
+        with what it observed remembered."""
+        plan = plan_mission(parts, state, m["mission"], start=_cell(m["home"]), energy=m["energy"])
         damaged = self.store.damaged(
             f"sessions/{self.sid}/session.json",
             f"mission {m['mission']} does not replay to its stored path",
@@ -342,6 +364,7 @@ class Session:
             raise damaged
         flight = Flight(plan.planner, plan.label)
         flight.start(plan.spec)
+        observations = []
         for k in range(m["steps"]):
             heat = (
                 self.store.read_array(self.sid, self._heat_name(m["mission"], k))
@@ -350,10 +373,11 @@ class Session:
             )
             observation = observation_from_heatmap(flight.here, flight.energy, heat)
             flight.advance(observation)
-            loop.remember(plan, observation)
+            observations.append(observation)
         if [list(c) for c in flight.path] != m["path"] or flight.over != (m["state"] == "over"):
             raise damaged
-        return plan, flight
+        state = state.remember(plan.spec.mission, plan.spec.thresholds, observations)
+        return plan, flight, state
 
     def _pool(self, n: int) -> LabelledPool:
         cells = self.collected[:n]
@@ -463,8 +487,8 @@ class Session:
                     f"{svc.grid.cols} grid (rows x cols)",
                 )
             n = len(self.data["missions"]) + 1
-            loop = self._runtime()
-            plan = loop.plan_mission(n, start=start, energy=energy)
+            parts = self._runtime()
+            plan = plan_mission(parts, self.state, n, start=start, energy=energy)
             flight = Flight(plan.planner, plan.label)
             home_cell = flight.start(plan.spec)  # PluginError: the planner's reset() failed
             m = {
@@ -512,7 +536,7 @@ class Session:
             if m["state"] != "flying":
                 raise ApiError(409, self._not_flying(m))
             image = decode_image(body, svc.image_shape, svc.limits.decoded)
-            loop = self._runtime()
+            parts = self._runtime()
             flight, plan = self.flight, self.plan
             assert flight is not None and plan is not None
             here = flight.here
@@ -523,7 +547,7 @@ class Session:
                     f"{list(here)}",
                 )
             t0 = time.perf_counter()
-            observation = loop.observation(plan, here, flight.energy, image)
+            observation = observe(parts, plan, here, flight.energy, image)
             t1 = time.perf_counter()
             step = m["steps"]
             try:
@@ -533,7 +557,7 @@ class Session:
                 self._commit()
                 raise ApiError(500, str(exc)) from exc
             # Remembered once the step stands, as a replay after a restart remembers it.
-            loop.remember(plan, observation)
+            self.state = self.state.remember(plan.spec.mission, plan.spec.thresholds, [observation])
             t2 = time.perf_counter()
             try:
                 if here not in self.images:
@@ -607,15 +631,15 @@ class Session:
                     f"mission {n} is {state} ({where}); fly it home until a step says done, "
                     'or end it early with {"abort": true}',
                 )
-            loop = self._runtime()
+            parts = self._runtime()
             assert self.flight is not None
             path = list(self.flight.path)
             try:
-                new = loop.new_cells(path, self.plan, observed=self.images)
-                loop.pool_cells.extend(new)
+                new = new_cells(parts, self.state, path, self.plan, observed=self.images)
+                self.state = self.state.with_pool(new)
                 self.collected.extend(new)
                 self.data["collected"].extend(list(c) for c in new)
-                self.data["planners"] = loop.planner_state()
+                self.data["planners"] = planner_state(parts)
                 m["state"] = "ended" if state == "over" else "aborted"
                 m["collected"] = [list(c) for c in new]
                 m["ended"] = _now()
@@ -733,7 +757,7 @@ class Session:
                     status = dict(self.data["retrain"])
                     if status["state"] not in PENDING:
                         return
-                    loop = self._runtime()
+                    parts, state = self._runtime(), self.state
                     pool = self._pool(status["pool"])
                     self.data["retrain"] = {**status, "state": "training", "started": _now()}
 
@@ -748,7 +772,9 @@ class Session:
                     self.data["retrain"] = {**self.data["retrain"], "epoch": epoch, "loss": loss}
                     check_stop()
 
-                learned = loop.learn(status["mission"], pool, phase=phase, on_epoch=on_epoch)
+                state, learned = learn(
+                    parts, state, status["mission"], pool, phase=phase, on_epoch=on_epoch
+                )
             except Cancelled:
                 with self.lock:
                     self._forget()  # the half-trained models; session.json says "queued"
@@ -764,8 +790,9 @@ class Session:
                 k = self.data["retrains"] + 1
                 directory = f"models/{k:04d}"
                 self.store.path(self.sid, directory).mkdir(parents=True, exist_ok=True)
-                loop.save_segmenter(self.store.path(self.sid, f"{directory}/segmenter.pt"))
-                alpha, beta = loop.thresholds
+                save_segmenter(parts, self.store.path(self.sid, f"{directory}/segmenter.pt"))
+                self.state = state
+                alpha, beta = state.thresholds
                 old = self.data["model"]
                 self.data["model"] = {
                     "dir": directory,
