@@ -31,7 +31,7 @@ import torch
 from common import ratio, spread, timed, timed_once
 
 from novelmap.embedding import embed_patches
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap_novelty_knn.search import (
     build_index,
     ivf_nlist,

@@ -23,9 +23,9 @@ from bench_knn import clustered_vectors
 from common import ratio, timed, timed_once
 from textured import N_CLASSES, random_pool, textured_map
 
-from novelmap.grid import Grid
-from novelmap.heatmap import cell_novelty, heatmap_gradient
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell, MissionSpec, Observation
+from novelmap.mission.heatmap import cell_novelty, heatmap_gradient
 from novelmap_novelty_knn.estimator import KNNNovelty
 from novelmap_novelty_knn.search import build_index
 from novelmap_planners.ipp import IPPPlanner

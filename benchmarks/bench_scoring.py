@@ -32,7 +32,7 @@ from common import ratio, timed, timed_once
 from textured import N_CLASSES, random_pool, textured_map
 
 from novelmap.embedding import embed_patches
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import LabelledPool
 from novelmap_novelty_flow.estimator import FlowNovelty
 from novelmap_novelty_knn.estimator import KNNNovelty

@@ -19,8 +19,8 @@ import numpy as np
 from common import ratio, timed
 from textured import N_CLASSES, random_pool, textured_map
 
-from novelmap.evaluation import evaluate_map
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
+from novelmap.mission.evaluation import evaluate_map
 from novelmap_segmenter_fcn.segmenter import FCNSegmenter
 
 

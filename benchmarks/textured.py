@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell, MapData
 
 N_CLASSES = 4

@@ -27,9 +27,17 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from novelmap.annotation import spread_along_path
 from novelmap.errors import UserError
-from novelmap.grid import Grid, manhattan, nearest_unvisited, straight_path
+from novelmap.geo.grid import Grid, manhattan, nearest_unvisited, straight_path
+from novelmap.geo.windowed import (
+    RasterSource,
+    Validity,
+    Window,
+    WindowedRaster,
+    any_labelled,
+    sample_shape,
+    windowed_min_bytes,
+)
 from novelmap.hookspecs import hookimpl
 from novelmap.interfaces import (
     DIRECTIONS,
@@ -55,18 +63,10 @@ from novelmap.interfaces import (
     WorldSource,
     plugin_tags,
 )
+from novelmap.mission.annotation import spread_along_path
 from novelmap.params import Configurable
-from novelmap.records import MissionRecord
+from novelmap.rundir.records import MissionRecord
 from novelmap.threads import torch_threads
-from novelmap.windowed import (
-    RasterSource,
-    Validity,
-    Window,
-    WindowedRaster,
-    any_labelled,
-    sample_shape,
-    windowed_min_bytes,
-)
 
 if TYPE_CHECKING:
     from novelmap.device import DEVICE_NAMES, resolve_device

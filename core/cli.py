@@ -63,7 +63,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from novelmap.config import load_config
     from novelmap.preflight import preflight
     from novelmap.registry import get_registry
-    from novelmap.results import RunStore
+    from novelmap.rundir.results import RunStore
 
     registry = get_registry()
     cfg = load_config(args.config, args.overrides, registry)
@@ -122,7 +122,7 @@ def cmd_world(args: argparse.Namespace) -> int:
         f"{', '.join(info.class_names)}"
     )
     if args.png:
-        from novelmap.world_render import render_world_png
+        from novelmap.geo.world_render import render_world_png
 
         world = plan.source.load()
         render_world_png(world, args.png, cell_size=cfg.missions.cell_size)

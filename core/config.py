@@ -37,7 +37,7 @@ from pydantic import (
 )
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import KINDS
 from novelmap.registry import Registry, get_registry
 from novelmap.validation import MAX_MESSAGE as MAX_MESSAGE
@@ -88,6 +88,30 @@ class PluginRef(_Strict):
     _set_params: dict[str, Any] | None = PrivateAttr(default=None)
 
 
+_BOUNDARY_COST = (
+    "cost of each pixel edge between two classes in a cell's labels, >= 0 (the boundary "
+    "an annotator traces); known only once the cell is labelled"
+)
+_UNIT, _UNIT_TEXT = r"^[\w %./-]+$", "the unit the costs are in, for the summaries (e.g. minutes)"
+
+
+class AnnotationCostConfig(_Strict):
+    """What labelling a cell costs: ``per_cell`` for every cell, plus
+    ``per_boundary_px`` for each pixel edge between two classes in its labels (an
+    annotator traces class boundaries: polygon tools cost about their length)."""
+
+    per_cell: float = Field(
+        1.0, gt=0, le=1e6, description="cost of labelling any one cell, > 0 (in `unit`)"
+    )
+    per_boundary_px: float = Field(0.0, ge=0, le=1e6, description=_BOUNDARY_COST)
+    unit: str = Field("cells", min_length=1, max_length=32, pattern=_UNIT, description=_UNIT_TEXT)
+
+    @property
+    def uniform(self) -> bool:
+        """Every cell costs the same (the default: the cost is the count of labels)."""
+        return self.per_boundary_px == 0
+
+
 class MissionsConfig(_Strict):
     count: int = Field(
         5, ge=1, le=1000, description="number of missions (fly, annotate, retrain), 1 to 1000"
@@ -129,6 +153,12 @@ class MissionsConfig(_Strict):
         le=100_000,
         description="annotate at most this many of a mission's candidate cells, 1 to 100000, "
         "chosen by the acquisition rule (the `acquisition` section); default: all",
+    )
+    annotation_cost: AnnotationCostConfig = Field(
+        default_factory=AnnotationCostConfig,
+        description="what labelling a cell costs (per_cell, per_boundary_px, unit); the "
+        "acquisition rule sees what is known before labelling (Candidates.costs), the "
+        "records and summaries what was spent; default: 1 per cell, so cost = labels",
     )
     plan_on: Literal["novelty", "acquisition"] = Field(
         "novelty",

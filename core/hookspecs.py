@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING
 import pluggy
 
 if TYPE_CHECKING:
-    from novelmap.records import MissionRecord
+    from novelmap.rundir.records import MissionRecord
 
 PROJECT = "novelmap"
 
@@ -98,7 +98,7 @@ def novelmap_register_acquisition(register) -> None:
 @hookspec
 def novelmap_mission_finished(record: MissionRecord) -> None:
     """Called after each mission with its metrics record (for loggers and live
-    dashboards): a ``novelmap.records.MissionRecord``, typed fields and a
+    dashboards): a ``novelmap.rundir.records.MissionRecord``, typed fields and a
     read-only mapping of the JSON line written to ``metrics.jsonl``
     (``record.miou`` or ``record["miou"]``; ``record.to_json()`` for the dict).
     Return values are ignored."""

@@ -22,10 +22,10 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from novelmap.calibration import threshold_units
+from novelmap.mission.calibration import threshold_units
 
 if TYPE_CHECKING:
-    from novelmap.windowed import WindowedRaster
+    from novelmap.geo.windowed import WindowedRaster
 
 
 class Cell(NamedTuple):
@@ -47,12 +47,12 @@ class MapData:
     integer class ids with the world's ignore index where nothing is known.
 
     Either may be a lazy map array instead of an ndarray (a
-    ``novelmap.windowed.WindowedRaster``, for surveys larger than memory): it
+    ``novelmap.geo.windowed.WindowedRaster``, for surveys larger than memory): it
     has ``shape``, ``dtype`` and ``ndim``, and ``a[y0:y1, x0:x1]`` reads that
     window from disk and returns an ndarray, already decoded and scaled.
     Code that handles maps reads them window by window (``Grid.cell_image``,
-    ``Grid.cell_labels``, ``novelmap.windowed.blocks``); ``np.asarray`` on a
-    lazy array reads the whole map into memory. ``novelmap.windowed.is_lazy``
+    ``Grid.cell_labels``, ``novelmap.geo.windowed.blocks``); ``np.asarray`` on a
+    lazy array reads the whole map into memory. ``novelmap.geo.windowed.is_lazy``
     tells the two kinds apart.
     """
 
@@ -443,7 +443,7 @@ class MissionMemory:
 
     #: ``threshold_units(novelty, (alpha, beta))``: ``(D - alpha) / (beta - alpha)``,
     #: with ``beta == alpha`` the scale taken as 1 (so ``D - alpha``). The one
-    #: conversion (``novelmap.calibration.threshold_units``), for plugins too: ``ipp``
+    #: conversion (``novelmap.mission.calibration.threshold_units``), for plugins too: ``ipp``
     #: measures its novelty with it.
     threshold_units = staticmethod(threshold_units)
 
@@ -558,6 +558,10 @@ class Candidates:
     read_images: Callable[[Sequence[Cell]], np.ndarray]
     #: ``read_pool_labels()``: the labels ``(N, H, W)`` of ``pool_cells``.
     read_pool_labels: Callable[[], np.ndarray]
+    #: What labelling each candidate will cost as far as is known before it is
+    #: labelled (``missions.annotation_cost.per_cell``; the boundary part is what
+    #: annotation reveals), read-only; None where the caller gave none (uniform).
+    costs: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.cells)

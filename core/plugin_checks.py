@@ -21,7 +21,7 @@ Rules, in short:
   a float32 ``(H, W, C)`` image in ``[0, 1]`` (no NaN) and integer ``(H, W)``
   labels holding class ids or the ignore index; the same for the calibration
   and test maps when present, which must have the survey's band count. An
-  image or label map may be a lazy array (``novelmap.windowed``): its dtype and
+  image or label map may be a lazy array (``novelmap.geo.windowed``): its dtype and
   shape are checked, and its values on one window of ``SAMPLE_WINDOW`` px at
   the map's centre; it is never read whole.
 """
@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from novelmap.errors import PluginError, UserError
+from novelmap.geo.windowed import is_lazy
 from novelmap.interfaces import MapData, World
-from novelmap.windowed import is_lazy
 
 #: How far the per-pixel probability sums may stray from 1.
 PROBA_SUM_TOLERANCE = 1e-3

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 
 from novelmap.config import PipelineConfig
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import MapInfo, Planner, WorldInfo, WorldSource, plugin_tags
+from novelmap.mission.starts import mission_start
 from novelmap.plugin_checks import guard, plugin_label
 from novelmap.registry import Registry
-from novelmap.starts import mission_start
 
 #: Class ids 0..253: predictions are stored as uint8, with 255 for nodata and ignore.
 MAX_CLASSES = 254
@@ -55,7 +55,7 @@ def physical_memory() -> int | None:
 
 #: Bytes per pixel of the whole-map arrays the evaluation keeps for the map it
 #: scores, however that map is held: the int32 prediction and the ground truth
-#: (uint8) of the grid's extent (``novelmap.evaluation.evaluate_map``).
+#: (uint8) of the grid's extent (``novelmap.mission.evaluation.evaluate_map``).
 EVALUATION_BYTES_PER_PIXEL = 5
 
 

@@ -25,7 +25,7 @@ from novelmap.hookspecs import hookimpl
 if TYPE_CHECKING:
     import pluggy
 
-    from novelmap.records import MissionRecord
+    from novelmap.rundir.records import MissionRecord
 
 #: The plugin name the terminal reporter is registered under.
 TERMINAL_REPORTER = "terminalreporter"

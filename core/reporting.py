@@ -25,7 +25,7 @@ from novelmap.plugin_checks import guard
 if TYPE_CHECKING:
     import pluggy
 
-    from novelmap.records import MissionRecord
+    from novelmap.rundir.records import MissionRecord
 
 
 class MissionEvents(Protocol):

@@ -22,11 +22,11 @@ from pydantic import BaseModel, ConfigDict, Field
 import novelmap
 from novelmap import hookspecs
 from novelmap.errors import UserError
-from novelmap.grid import straight_path
+from novelmap.geo.grid import straight_path
 from novelmap.interfaces import MapData, World, WorldSource
+from novelmap.mission.starts import mission_start
 from novelmap.registry import Registry
-from novelmap.results import RunStore
-from novelmap.starts import mission_start
+from novelmap.rundir.results import RunStore
 
 CLASSES = ("water", "grass", "tree")
 

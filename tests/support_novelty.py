@@ -132,6 +132,12 @@ def random_blocks(
     return rng.choice(np.asarray(classes), size=(n, per_side, per_side))
 
 
+def unit(deg: float) -> list[float]:
+    """The 2-d unit vector at ``deg`` degrees: embeddings whose distances are worked by hand."""
+    rad = np.deg2rad(deg)
+    return [np.cos(rad), np.sin(rad)]
+
+
 def pool_of(images: np.ndarray, labels: np.ndarray) -> LabelledPool:
     """A labelled pool whose cells are numbered along the first grid row."""
     cells = tuple(Cell(0, i) for i in range(len(images)))

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict
 
 from novelmap import hookimpl
 from novelmap.errors import UserError
-from novelmap.interfaces import EpochCallback, Segmenter
+from novelmap.interfaces import Segmenter
 
 #: Side of the square pixel patches ``NearestClassMeanSegmenter.embed`` pools over
 #: (16, like conv5_1 of the FCN: a 128 px cell gives an 8 x 8 grid).
@@ -56,16 +56,8 @@ class NearestClassMeanSegmenter(Segmenter):
     def __init__(self, *, min_variance: float = 1e-4) -> None:
         self.min_variance = min_variance
 
-    def fit(
-        self,
-        images: np.ndarray,
-        labels: np.ndarray,
-        *,
-        n_classes: int,
-        ignore_index: int,
-        seed: int,
-        on_epoch: EpochCallback | None = None,
-    ) -> NearestClassMeanSegmenter:
+    def fit(self, images, labels, *, n_classes, ignore_index, seed, on_epoch=None):
+        # The signature is Segmenter.fit's (novelmap.interfaces), types and all.
         images = np.asarray(images, dtype=np.float64)
         labels = np.asarray(labels)
         if images.ndim != 4 or labels.shape != images.shape[:3]:

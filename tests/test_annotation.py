@@ -1,6 +1,6 @@
 """Which new cells a mission annotates under a budget: hand-worked cases of the default
 acquisition rule (``novelty_diversity``) through the loop's selection, and of the loop's
-own part (``novelmap.annotation``): no budget, spreading without a model, checking answers."""
+own part (``novelmap.mission.annotation``): no budget, spreading without a model, checking answers."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from novelmap import annotation
-from novelmap.annotation import check_selection, spread_along_path
 from novelmap.errors import PluginError
-from novelmap.grid import manhattan
+from novelmap.geo.grid import manhattan
 from novelmap.interfaces import AcquisitionRule, AcquisitionTags, Candidates, Cell
+from novelmap.mission import annotation
+from novelmap.mission.annotation import check_selection, spread_along_path
 from novelmap_acquisition.novelty_diversity import (
     NoveltyDiversity,
     novel_and_diverse,

@@ -19,9 +19,12 @@ def test_every_kernel_module_is_placed():
 
 
 def test_every_module_of_the_kernels_subpackages_is_placed():
-    for sub in ("experiments", "testing", "serve"):
-        missing = _modules(ROOT / "core" / sub) - NAMED - {"__init__"}
-        assert missing == set(), sub
+    folders = sorted(p.parent for p in (ROOT / "core").glob("*/__init__.py"))
+    assert {f.name for f in folders} >= {"experiments", "testing", "serve", "mission"}
+    for folder in folders:
+        assert f"core/{folder.name}/" in PAGE, folder.name
+        missing = _modules(folder) - NAMED - {"__init__"}
+        assert missing == set(), folder.name
 
 
 def test_every_plugin_folder_is_placed():

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from novelmap.grid import nearest_unvisited
+from novelmap.geo.grid import nearest_unvisited
 from novelmap.interfaces import Cell, MissionSpec, Observation
 from novelmap_planners import energy as energy_rules
 from novelmap_planners import ipp

@@ -17,7 +17,7 @@ import pytest
 from support_worlds import ramp_image, write_png, write_rit18_v5
 
 from novelmap import hookspecs
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import KINDS, PLUGIN_KINDS, Cell, MapData, World, WorldInfo, WorldSource
 from novelmap.registry import BUILTIN_DISTRIBUTION, Registry, get_registry
 from novelmap.testing import (

@@ -11,7 +11,7 @@ from support_experiments import TINY_BASE, fake_run, toy_registry
 from novelmap.cli import main
 from novelmap.experiments.executors import LocalExecutor
 from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
-from novelmap.results import METRICS, RUN_JSON, RunStore
+from novelmap.rundir.results import METRICS, RUN_JSON, RunStore
 
 REGISTRY = toy_registry()
 WARNING = "novelmap: warning: "

@@ -11,7 +11,7 @@ import pytest
 import yaml
 from support_experiments import TINY_PIPELINE
 
-import novelmap.results
+import novelmap.rundir.results
 from novelmap import cli
 
 TINY = {**TINY_PIPELINE, "missions": {**TINY_PIPELINE["missions"], "count": 2}}
@@ -48,7 +48,7 @@ def test_a_full_disk_is_one_line_and_the_run_resumes_identically(
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real_fsync(fd)
 
-    monkeypatch.setattr(novelmap.results.os, "fsync", full)
+    monkeypatch.setattr(novelmap.rundir.results.os, "fsync", full)
     run = tmp_path / "run"
     code = cli.main(["run", str(config), "--out", str(run), "-q"])
     err = capsys.readouterr().err.splitlines()
@@ -60,6 +60,6 @@ def test_a_full_disk_is_one_line_and_the_run_resumes_identically(
     metrics = run / "metrics.jsonl"
     assert (len(_records(run)) if metrics.exists() else 0) == committed
 
-    monkeypatch.setattr(novelmap.results.os, "fsync", real_fsync)
+    monkeypatch.setattr(novelmap.rundir.results.os, "fsync", real_fsync)
     assert cli.main(["run", str(config), "--out", str(run), "-q"]) == 0
     assert _records(run) == _records(tmp_path / "whole")

@@ -1,4 +1,4 @@
-"""Whole-map prediction and evaluation (``novelmap.evaluation``) and the IoU rules it relies on."""
+"""Whole-map prediction and evaluation (``novelmap.mission.evaluation``) and the IoU rules it relies on."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from support_segmenters import PixelRuleSegmenter, TilePositionSegmenter, encode_labels
 
-from novelmap import metrics
 from novelmap.errors import UserError
-from novelmap.evaluation import evaluate_map, grid_truth, predict_map
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import MapData
+from novelmap.mission import metrics
+from novelmap.mission.evaluation import evaluate_map, grid_truth, predict_map
 
 IGNORE = 255
 

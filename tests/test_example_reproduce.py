@@ -55,7 +55,7 @@ def test_a_run_from_other_cpu_kernels_is_named_as_such(tmp_path):
 
 
 def test_run_json_records_the_platform_and_keeps_an_earlier_one_on_resume(tmp_path):
-    from novelmap.results import RunStore
+    from novelmap.rundir.results import RunStore
 
     store = RunStore(tmp_path / "r")
     store.claim()

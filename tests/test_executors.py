@@ -30,7 +30,7 @@ from novelmap.experiments.executors import (
     worker_env,
 )
 from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
-from novelmap.results import LOG, RUN_JSON, RunStore
+from novelmap.rundir.results import LOG, RUN_JSON, RunStore
 
 REGISTRY = toy_registry()
 

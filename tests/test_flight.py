@@ -2,8 +2,8 @@ import pytest
 from support_planners import Scripted, blind, small_spec
 
 from novelmap.errors import PlannerError
-from novelmap.flight import fly_mission, return_leg_start
 from novelmap.interfaces import Cell
+from novelmap.mission.flight import fly_mission, return_leg_start
 
 
 def test_a_legal_loop_is_flown():

@@ -12,12 +12,12 @@ from rasterio.enums import ColorInterp
 from rasterio.warp import transform as warp_transform
 from test_qgc_plan import check_plan_structure
 
-from novelmap import results
 from novelmap.errors import UserError
-from novelmap.geo_output import write_mission_geodata
-from novelmap.grid import Grid
+from novelmap.geo.geo_output import write_mission_geodata
+from novelmap.geo.grid import Grid
+from novelmap.geo.palette import class_palette
 from novelmap.interfaces import Cell, MapData, World
-from novelmap.palette import class_palette
+from novelmap.rundir import results
 
 H, W, S = 40, 56, 16  # not square, and not a multiple of the cell: the padded border shows
 # 0.5 m across, 0.25 m down (non-square pixels catch swapped axes), UTM zone 40N.
@@ -75,7 +75,7 @@ def test_writes_every_file_and_nothing_else(tmp_path, maps):
     written = write(tmp_path, maps)
     folder = tmp_path / "missions" / "001"
     names = [p.name for p in written]
-    # Exactly the names resume and --fresh own (novelmap.results), nothing else.
+    # Exactly the names resume and --fresh own (novelmap.rundir.results), nothing else.
     assert names == list(results.GEODATA_FILES)
     assert sorted(p.name for p in folder.iterdir()) == sorted(names)  # no temp files left
 

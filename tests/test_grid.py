@@ -4,7 +4,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid, manhattan, nearest_unvisited, straight_path
+from novelmap.geo.grid import Grid, manhattan, nearest_unvisited, straight_path
 from novelmap.interfaces import Cell, MapData
 
 

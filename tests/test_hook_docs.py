@@ -21,7 +21,7 @@ import pytest
 
 from novelmap import hookspecs
 from novelmap.experiments import hookspecs as experiment_hookspecs
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.mission.run import run_pipeline
 from novelmap.registry import Registry, new_plugin_manager
 
@@ -201,8 +201,8 @@ def test_the_example_world_loads_as_documented(doc_registry):
 
 
 def test_the_example_planner_obeys_the_flight_rules_on_every_energy(doc_registry):
-    from novelmap.flight import fly_mission
     from novelmap.interfaces import Cell, MissionSpec, Observation
+    from novelmap.mission.flight import fly_mission
 
     planner = doc_registry.build("planner", "gradient_climber")
     grid = Grid(rows=4, cols=5)
@@ -276,7 +276,7 @@ def test_the_example_plugin_declares_its_own_hook(doc_registry):
 def test_the_example_executor_is_registered_and_runs_tasks(doc_registry, tmp_path):
     from novelmap.experiments.executor_registry import executor_specs, make_executor
     from novelmap.experiments.executors import RunTask
-    from novelmap.results import LOG
+    from novelmap.rundir.results import LOG
 
     assert list(executor_specs(doc_registry.pm)) == ["local", "ray", "serial"]
     executor = make_executor("serial", pm=doc_registry.pm)

@@ -739,7 +739,7 @@ def output_dir_is_file(ctx: Ctx) -> list[str]:
 
 
 def held_lock(ctx: Ctx) -> list[str]:
-    from novelmap.results import RunStore
+    from novelmap.rundir.results import RunStore
 
     RunStore(ctx.tmp / "run").claim()
     holder = RunStore(ctx.tmp / "run")
@@ -1107,7 +1107,7 @@ def fresh_with_linked_entries(ctx: Ctx) -> list[str]:
 
 
 def log_link_on_plugin_fault(ctx: Ctx) -> list[str]:
-    from novelmap.results import RunStore
+    from novelmap.rundir.results import RunStore
 
     folder = user_folder(ctx)
     RunStore(ctx.tmp / "run").claim()

@@ -77,7 +77,12 @@ def _python(script: str, *args: str, **env: str) -> subprocess.CompletedProcess:
 
 def test_the_kernel_modules_are_all_listed():
     names = kernel_modules()
-    for expected in ("novelmap.mission.run", "novelmap.config", "novelmap.results", "novelmap.cli"):
+    for expected in (
+        "novelmap.mission.run",
+        "novelmap.config",
+        "novelmap.rundir.results",
+        "novelmap.cli",
+    ):
         assert expected in names
     assert not any(name.startswith("novelmap.experiments") for name in names)
 

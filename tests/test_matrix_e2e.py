@@ -10,7 +10,7 @@ from support_worlds import write_png_header
 
 from novelmap.experiments.cli import add_commands
 from novelmap.mission.run import run_pipeline
-from novelmap.results import FAILED, LOG, RunStore
+from novelmap.rundir.results import FAILED, LOG, RunStore
 
 pytestmark = pytest.mark.slow
 

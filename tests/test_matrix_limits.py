@@ -26,7 +26,7 @@ from novelmap.experiments.matrix import (
     run_status,
 )
 from novelmap.experiments.matrix_spec import run_count_bound
-from novelmap.results import COMPLETE, FAILED
+from novelmap.rundir.results import COMPLETE, FAILED
 
 REGISTRY = toy_registry()
 

@@ -23,7 +23,7 @@ from novelmap.errors import UserError
 from novelmap.experiments.cli import add_commands
 from novelmap.experiments.executors import FAILED, LocalExecutor
 from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix, run_status
-from novelmap.results import COMPLETE, RunStore
+from novelmap.rundir.results import COMPLETE, RunStore
 
 REGISTRY = toy_registry()
 AXES = {"planner.name": ["ipp", "small_lawnmower"], "seed": [0, 1]}

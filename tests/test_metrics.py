@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from novelmap.metrics import (
+from novelmap.mission.metrics import (
     aupr,
     auroc,
     confusion_matrix,

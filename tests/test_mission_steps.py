@@ -19,9 +19,24 @@ MISSION = Path(__file__).resolve().parents[1] / "core" / "mission"
 MAX_METHODS, MAX_LINES = 10, 60
 
 
-def _definitions():
+def _step_modules():
+    """The modules that hold steps: those of the folder that use the mission state (the
+    rest are what the steps compute with, e.g. the flight rules)."""
     for path in sorted(MISSION.glob("*.py")):
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        if path.name == "base.py" or "novelmap.mission.base import" in text:
+            yield path, text
+
+
+def test_the_steps_are_the_ones_the_architecture_names():
+    names = {path.stem for path, _ in _step_modules()}
+    steps = {"plan", "fly", "select", "learn", "calibrate", "evaluate", "commit", "restore"}
+    assert names == steps | {"base", "build", "run"}
+
+
+def _definitions():
+    for path, text in _step_modules():
+        tree = ast.parse(text)
         for node in ast.walk(tree):
             if isinstance(node, ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
                 yield path.name, node

@@ -11,6 +11,7 @@ from support_novelty import (
     IdentityEmbedder,
     PatchProjectionSegmenter,
     pool_of,
+    unit,
     unseen_class_case,
 )
 
@@ -19,11 +20,6 @@ from novelmap.interfaces import Cell, LabelledPool
 from novelmap_novelty_knn.estimator import KNNNovelty, KNNParams
 
 torch.set_num_threads(1)
-
-
-def unit(deg: float) -> list[float]:
-    rad = np.deg2rad(deg)
-    return [np.cos(rad), np.sin(rad)]
 
 
 def embedding_pool(vectors) -> LabelledPool:

@@ -7,6 +7,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support_novelty import unit
 
 from novelmap.errors import UserError
 from novelmap_novelty_knn.search import (
@@ -23,11 +24,6 @@ from novelmap_novelty_knn.search import (
 )
 
 torch.set_num_threads(1)
-
-
-def unit(deg: float) -> list[float]:
-    rad = np.deg2rad(deg)
-    return [np.cos(rad), np.sin(rad)]
 
 
 def clustered(n_clusters: int, per_cluster: int, dim: int, spread: float, seed: int) -> np.ndarray:

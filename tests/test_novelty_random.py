@@ -7,9 +7,9 @@ import pytest
 from support_novelty import PatchProjectionSegmenter, pool_of
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell
-from novelmap.metrics import auroc
+from novelmap.mission.metrics import auroc
 from novelmap_novelty_random.estimator import RandomNovelty, RandomParams
 from novelmap_novelty_random.field import random_field
 
@@ -116,7 +116,7 @@ def test_zero_length_scale_is_white_noise():
 
 
 def test_heatmaps_have_gradients_for_the_planner():
-    from novelmap.heatmap import heatmap_gradient
+    from novelmap.mission.heatmap import heatmap_gradient
 
     grid = Grid(4, 4)
     heat = fitted(grid).score(np.zeros((len(grid), 1, 1, 1)), all_cells(grid))

@@ -15,7 +15,7 @@ import torch
 from support_novelty import unseen_class_case
 
 from novelmap.interfaces import Cell
-from novelmap.metrics import auroc
+from novelmap.mission.metrics import auroc
 from novelmap_novelty_flow.estimator import FlowNovelty
 from novelmap_novelty_knn.estimator import KNNNovelty
 from novelmap_novelty_softmax.estimator import SoftmaxNovelty

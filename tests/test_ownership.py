@@ -18,7 +18,7 @@ import pytest
 import support_hostile as sh
 
 from novelmap import cli
-from novelmap.results import COMPLETE, METRICS, RunStore, is_temp_of, temp_target
+from novelmap.rundir.results import COMPLETE, METRICS, RunStore, is_temp_of, temp_target
 from novelmap.serve.store import StateStore
 
 PREFIX = "novelmap: error: "

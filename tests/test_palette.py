@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from novelmap.errors import UserError
-from novelmap.palette import (
+from novelmap.geo.palette import (
     FIXED_COLOURS,
     IGNORE_COLOUR,
     MIN_DELTA_E,

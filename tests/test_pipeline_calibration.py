@@ -6,8 +6,8 @@ import numpy as np
 import scipy.io
 from support_worlds import rit18_arrays, write_png
 
-from novelmap.calibration import novelty_thresholds
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
+from novelmap.mission.calibration import novelty_thresholds
 from novelmap.mission.run import run_pipeline
 from novelmap_novelty_random.estimator import RandomNovelty
 

@@ -3,6 +3,7 @@ the annotation budget, resuming, and the planner service seeing the same memory.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 
@@ -12,8 +13,8 @@ from support_experiments import TINY_PIPELINE, interrupted_run, without_times
 from support_segmenters import NearestMeanPlugin
 
 from novelmap import hookimpl
-from novelmap.annotation import spread_along_path
 from novelmap.interfaces import Cell, MissionMemory, Planner
+from novelmap.mission.annotation import spread_along_path
 from novelmap.mission.run import run_pipeline
 from novelmap.registry import Registry, make_plugin_manager
 from novelmap.serve import prepare
@@ -258,11 +259,17 @@ def test_the_service_remembers_what_run_remembers_and_after_a_restart(whole, tmp
     finally:
         service.close()
         store.unlock()
+    # And so does one restarted after the mission's end, before any request.
     service, store = prepare(config, state=tmp_path / "state", registry=registry())
-    try:
+    with contextlib.closing(service), _unlocking(store):
         session = service.session(sid)
         session._runtime()
         _same_memory(session.state.mission_memory(), memory_npz(whole.run_dir, 3))
+
+
+@contextlib.contextmanager
+def _unlocking(store):
+    try:
+        yield store
     finally:
-        service.close()
         store.unlock()

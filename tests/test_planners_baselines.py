@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from support_planners import PLANNERS, blob_field, cell_means, fly, make_observe
 
 from novelmap.errors import UserError
-from novelmap.flight import fly_mission
 from novelmap.interfaces import Cell, MissionSpec
+from novelmap.mission.flight import fly_mission
 from novelmap_planners.oracle import (
     OraclePlanner,
     collectable_value,

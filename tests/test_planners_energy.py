@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from novelmap.grid import Grid, manhattan
+from novelmap.geo.grid import Grid, manhattan
 from novelmap.interfaces import Cell
 from novelmap_planners.energy import (
     affordable_neighbours,

@@ -9,7 +9,7 @@ import pytest
 from support_planners import PLANNERS, blob_field, cell_means, fly, make_spec
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell, MissionSpec, Observation
 from novelmap_planners.ipp import (
     IPPPlanner,

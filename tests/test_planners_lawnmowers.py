@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from support_planners import blind, check_path, fly, make_spec
 
 from novelmap.errors import UserError
-from novelmap.flight import fly_mission
-from novelmap.grid import manhattan
+from novelmap.geo.grid import manhattan
 from novelmap.interfaces import Cell, MissionMemory
+from novelmap.mission.flight import fly_mission
 from novelmap_planners.big_lawnmower import BigLawnmowerPlanner, nearest_corner
 from novelmap_planners.small_lawnmower import (
     VARIANTS,

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 from support_planners import blob_field, check_path, make_observe, make_spec, random_field
 
 from novelmap.errors import UserError
-from novelmap.flight import fly_mission
-from novelmap.grid import manhattan
+from novelmap.geo.grid import manhattan
 from novelmap.interfaces import Cell, MissionMemory, MissionSpec, Observation
+from novelmap.mission.flight import fly_mission
 from novelmap_planners.ipp import IPPParams, IPPPlanner, memory_prior
 
 OFF = {"memory_annotated": False, "memory_prior": False}

@@ -10,8 +10,8 @@ import pytest
 from support_planners import blind, small_spec
 
 from novelmap.errors import PlannerError, PluginError, UserError
-from novelmap.flight import fly_mission
 from novelmap.interfaces import Cell, MapData, Planner, World
+from novelmap.mission.flight import fly_mission
 from novelmap.plugin_checks import (
     check_heatmaps,
     check_proba,

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from novelmap.qgc_plan import (
+from novelmap.geo.qgc_plan import (
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
     MAV_CMD_NAV_WAYPOINT,

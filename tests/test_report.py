@@ -11,7 +11,7 @@ from novelmap.experiments.executors import LocalExecutor
 from novelmap.experiments.matrix import parse_matrix, resolve_runs, run_matrix
 from novelmap.experiments.report import label_image, method_colours, most_novel_visit, write_report
 from novelmap.experiments.summary import RunData
-from novelmap.world_render import class_colours
+from novelmap.geo.world_render import class_colours
 
 REGISTRY = toy_registry()
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -81,7 +81,7 @@ def test_the_most_novel_visit_uses_the_model_the_mission_flew_with(matrix_dir):
     )
     assert most_novel_visit(run, 1) is None  # mission 1 flies without a model
     cell, field = most_novel_visit(run, 2)
-    from novelmap.results import RunStore
+    from novelmap.rundir.results import RunStore
 
     store = RunStore(run.run_dir)
     novelty = store.read_maps(1)["cell_novelty"]

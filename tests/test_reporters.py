@@ -34,7 +34,7 @@ from novelmap.mission.run import run_pipeline
 from novelmap.progress import TERMINAL_REPORTER, TerminalReporter
 from novelmap.registry import get_registry
 from novelmap.reporting import registered
-from novelmap.results import COMPLETE
+from novelmap.rundir.results import COMPLETE
 
 #: test_pipeline's tiny run, with the fast per-pixel segmenter (one "epoch" per fit).
 CONFIG = {

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from novelmap.errors import UserError
-from novelmap.results import RunStore, atomic_write, json_safe
+from novelmap.rundir.results import RunStore, atomic_write, json_safe
 
 
 def test_atomic_write_leaves_the_old_file_when_writing_fails(tmp_path):

@@ -14,7 +14,7 @@ from support_experiments import TINY_PIPELINE, without_times
 
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.mission.run import run_pipeline
-from novelmap.results import CRASH_ENV, MARKER, RunStore
+from novelmap.rundir.results import CRASH_ENV, MARKER, RunStore
 
 #: The tiny pipeline, three missions.
 TINY = {**TINY_PIPELINE, "missions": {**TINY_PIPELINE["missions"], "count": 3}}
@@ -104,7 +104,7 @@ def test_a_stale_lock_of_a_killed_process_is_taken_over(tmp_path):
         [
             sys.executable,
             "-c",
-            "import sys, time; from novelmap.results import RunStore; "
+            "import sys, time; from novelmap.rundir.results import RunStore; "
             f"s = RunStore({str(run)!r}); s.claim(); s.lock(); print('locked', flush=True); "
             "time.sleep(60)",
         ],

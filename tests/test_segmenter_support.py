@@ -7,9 +7,9 @@ import pytest
 from support_segmenters import NearestClassMeanSegmenter, fit_recording_epochs, textured_cells
 
 from novelmap.errors import UserError
-from novelmap.evaluation import evaluate_map
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import MapData, Segmenter
+from novelmap.mission.evaluation import evaluate_map
 
 IGNORE = 255
 COLOURS = np.array([[0.1, 0.2, 0.3, 0.9], [0.8, 0.2, 0.4, 0.1], [0.4, 0.9, 0.1, 0.5]], np.float32)

@@ -6,8 +6,8 @@ import pytest
 from support_planners import Scripted, small_spec
 
 from novelmap.errors import PlannerError
-from novelmap.flight import Flight, fly_mission
 from novelmap.interfaces import Cell, Observation
+from novelmap.mission.flight import Flight, fly_mission
 
 
 def test_step_by_step_is_the_same_flight_as_fly_mission():

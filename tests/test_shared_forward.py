@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from support_experiments import TINY_PIPELINE as TINY
 
-from novelmap.evaluation import evaluate_map
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import MapData
+from novelmap.mission.evaluation import evaluate_map
 from novelmap.mission.run import run_pipeline
+from novelmap.mission.scoring import NoveltyField, score_map
+from novelmap.mission.shared_forward import SharedForward
 from novelmap.registry import get_registry
-from novelmap.scoring import NoveltyField, score_map
-from novelmap.shared_forward import SharedForward
 
 
 class CountingFCN:

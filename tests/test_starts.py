@@ -4,7 +4,7 @@ from hypothesis import strategies as st
 
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell
-from novelmap.starts import mission_start, spread_sequence, spread_starts
+from novelmap.mission.starts import mission_start, spread_sequence, spread_starts
 
 
 def test_spread_begins_with_the_quadrant_centres():

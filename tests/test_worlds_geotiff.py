@@ -1,5 +1,5 @@
 """GeoTIFFs and other GDAL rasters in the orthomosaic world: georeferencing,
-nodata from metadata, and reading window by window (``novelmap.windowed``).
+nodata from metadata, and reading window by window (``novelmap.geo.windowed``).
 
 The GeoTIFFs are written here with rasterio: UTM zone 40N (EPSG:32640), 5 cm
 pixels, tiled and compressed. ``NOVELMAP_WINDOWED_BYTES`` picks the reading:
@@ -28,13 +28,13 @@ from support_worlds import (
 from support_worlds import THIRDS_NAMES as NAMES
 from support_worlds import ortho_world as ortho
 
-import novelmap.windowed as windowed_module
+import novelmap.geo.windowed as windowed_module
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
+from novelmap.geo.windowed import WindowedRaster, any_labelled, blocks, is_lazy, thumbnail
 from novelmap.interfaces import MapInfo, WorldInfo
 from novelmap.plugin_checks import check_world
 from novelmap.preflight import map_bytes
-from novelmap.windowed import WindowedRaster, any_labelled, blocks, is_lazy, thumbnail
 
 SHAPE = (150, 130)  # not a multiple of the cell size: the pad border has partial cells
 LAZY, EAGER = "0", str(1 << 50)
@@ -467,7 +467,7 @@ _BIG_READER = textwrap.dedent(
     cap, image, labels, cell, mode = int(sys.argv[1]), sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
     resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     import numpy as np
-    from novelmap.grid import Grid
+    from novelmap.geo.grid import Grid
     from novelmap.interfaces import WorldInfo
     from novelmap.plugin_checks import check_world
     from novelmap_worlds.orthomosaic import OrthomosaicWorld

@@ -8,8 +8,8 @@ import pytest
 from support_worlds import synthetic
 
 from novelmap.errors import UserError
+from novelmap.geo.world_render import FIXED_COLOURS, class_colours, render_world_png
 from novelmap.interfaces import MapData, World
-from novelmap.world_render import FIXED_COLOURS, class_colours, render_world_png
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -85,7 +85,7 @@ def test_render_uses_the_worlds_own_class_colours(tmp_path):
 
 
 def test_land_and_water_get_colours_that_look_different():
-    from novelmap.palette import MIN_DELTA_E, delta_e
+    from novelmap.geo.palette import MIN_DELTA_E, delta_e
 
     colours = class_colours(["land", "water"])
     assert delta_e(colours["land"], colours["water"]) >= MIN_DELTA_E

@@ -12,7 +12,7 @@ from pydantic import ValidationError
 from scipy import ndimage
 from support_worlds import synthetic
 
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap_worlds.scene import CLASS_NAMES, GRASS, OTHER, SAND, TREE, WATER
 from novelmap_worlds.synthetic import SyntheticParams, SyntheticWorld
 from novelmap_worlds.terrain import shore_distance

@@ -61,7 +61,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import novelmap
 from novelmap.errors import DamagedRunError, UserError
 from novelmap.reporting import registered
-from novelmap.results import FAILED, RunStore, write_text
+from novelmap.rundir.results import FAILED, RunStore, write_text
 from novelmap.threads import THREAD_ENV, torch_threads
 
 if TYPE_CHECKING:

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from novelmap.errors import UserError
-from novelmap.results import COMPLETE, FAILED, RUN_JSON, RunStore, write_json
+from novelmap.rundir.results import COMPLETE, FAILED, RUN_JSON, RunStore, write_json
 
 if TYPE_CHECKING:
     from novelmap.experiments.matrix_expand import RunSpec

@@ -32,14 +32,14 @@ import numpy as np
 
 from novelmap.config import PipelineConfig
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import LabelledPool, plugin_tags
-from novelmap.metrics import aupr, auroc, fpr_at_tpr
 from novelmap.mission.learn import pretraining_images
+from novelmap.mission.metrics import aupr, auroc, fpr_at_tpr
+from novelmap.mission.scoring import score_map
+from novelmap.mission.seeding import derive_rng, derive_seed
 from novelmap.registry import PluginSpec, Registry, get_registry
-from novelmap.results import json_safe, write_json, write_text
-from novelmap.scoring import score_map
-from novelmap.seeding import derive_rng, derive_seed
+from novelmap.rundir.results import json_safe, write_json, write_text
 
 MIN_NOVEL_CELLS = 3
 

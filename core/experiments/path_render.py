@@ -93,26 +93,20 @@ def plot_path(
             zorder=3,
         )
     # Start as a ring and end as a cross inside it: missions end at home, so both coincide.
-    ax.plot(
-        *cells[0, ::-1],
-        marker="o",
-        markersize=14,
-        markerfacecolor="none",
-        markeredgecolor="#2ecc40",
-        markeredgewidth=2.5,
-        linestyle="none",
-        zorder=4,
-        label="start",
-    )
-    ax.plot(
-        *cells[-1, ::-1],
-        marker="X",
-        markersize=8,
-        color="#ff4136",
-        linestyle="none",
-        zorder=5,
-        label="end",
-    )
+    ring = {"markerfacecolor": "none", "markeredgecolor": "#2ecc40", "markeredgewidth": 2.5}
+    for cell, marker, size, style, z, label in (
+        (cells[0], "o", 14, ring, 4, "start"),
+        (cells[-1], "X", 8, {"color": "#ff4136"}, 5, "end"),
+    ):
+        ax.plot(
+            *cell[::-1],
+            marker=marker,
+            markersize=size,
+            linestyle="none",
+            zorder=z,
+            label=label,
+            **style,
+        )
     ax.set_xlim(-0.5, cols - 0.5)
     ax.set_ylim(rows - 0.5, -0.5)
     ax.set_aspect("equal")

@@ -62,13 +62,13 @@ from novelmap.experiments.summary import (
     revisited_cells,
     summarize_runs,
 )
-from novelmap.grid import Grid
-from novelmap.heatmap import cell_novelty, heatmap_gradient
+from novelmap.geo.grid import Grid
+from novelmap.geo.palette import class_palette, colour_lookup, ignore_colour
 from novelmap.interfaces import Cell, MapData
-from novelmap.palette import class_palette, colour_lookup, ignore_colour
+from novelmap.mission.heatmap import cell_novelty, heatmap_gradient
+from novelmap.mission.scoring import cell_heatmap
 from novelmap.registry import Registry, get_registry
-from novelmap.results import MARKER, RUN_JSON, write_text
-from novelmap.scoring import cell_heatmap
+from novelmap.rundir.results import MARKER, RUN_JSON, write_text
 
 #: Maps are block-averaged to at most this many pixels a side before plotting.
 MAX_MAP_PX = 800
@@ -162,7 +162,7 @@ def label_image(
     ignore_index: int,
     class_colours: Sequence[Sequence[int] | None] | None = None,
 ) -> np.ndarray:
-    """Class ids in the world's class colours (``novelmap.palette.class_palette``:
+    """Class ids in the world's class colours (``novelmap.geo.palette.class_palette``:
     ``class_colours`` is ``World.class_colours``); ignored pixels in the ignore colour."""
     lut = colour_lookup(class_palette(class_names, class_colours)).astype(np.float64) / 255.0
     k = _step(labels.shape)

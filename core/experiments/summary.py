@@ -121,8 +121,8 @@ from novelmap.experiments.stability import (
     has_class_ious,
     worst_drop,
 )
-from novelmap.records import MissionRecord
-from novelmap.results import CONFIG, METRICS, RunStore, write_text
+from novelmap.rundir.records import MissionRecord
+from novelmap.rundir.results import CONFIG, METRICS, RunStore, write_text
 
 CONFIDENCE = 0.95
 ORACLE = "oracle"

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from novelmap.config import PipelineConfig
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import (
     AcquisitionRule,
     Cell,
@@ -35,8 +35,8 @@ from novelmap.interfaces import (
     Segmenter,
     World,
 )
+from novelmap.mission.shared_forward import SharedForward
 from novelmap.plugin_checks import check_heatmaps, guard
-from novelmap.shared_forward import SharedForward
 
 #: What a step reports of its phases (``"training"``, ...) and epochs; None: nothing.
 Phase = Callable[[str], None]
@@ -49,7 +49,7 @@ class Components:
 
     ``labels`` maps each plugin object to its registered label (for errors);
     ``shared`` is the segmenter as estimators see it (one forward pass per
-    batch in the survey pass, ``novelmap.shared_forward``).
+    batch in the survey pass, ``novelmap.mission.shared_forward``).
     """
 
     config: PipelineConfig

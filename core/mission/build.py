@@ -6,14 +6,14 @@ from typing import Any
 
 from novelmap.config import PipelineConfig
 from novelmap.errors import PluginError, UserError
-from novelmap.geo_output import survey_affine, survey_crs
+from novelmap.geo.geo_output import survey_affine, survey_crs
+from novelmap.geo.windowed import any_labelled
 from novelmap.interfaces import MissionMemory, World, WorldInfo, plugin_tags
 from novelmap.mission.base import Components, MissionState
+from novelmap.mission.shared_forward import SharedForward
 from novelmap.plugin_checks import check_world, guard, plugin_label
 from novelmap.preflight import RunPlan
 from novelmap.registry import Registry
-from novelmap.shared_forward import SharedForward
-from novelmap.windowed import any_labelled
 
 
 def load_world(config: PipelineConfig, registry: Registry, plan: RunPlan) -> World:

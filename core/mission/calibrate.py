@@ -6,10 +6,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from novelmap.calibration import novelty_thresholds
 from novelmap.errors import PluginError
 from novelmap.interfaces import LabelledPool
 from novelmap.mission.base import Components
+from novelmap.mission.calibration import novelty_thresholds
 from novelmap.mission.evaluate import score_novelty_map
 from novelmap.plugin_checks import guard
 

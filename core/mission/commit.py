@@ -8,12 +8,13 @@ from typing import Any
 
 import numpy as np
 
-from novelmap.geo_output import write_mission_geodata
+from novelmap.geo.geo_output import write_mission_geodata
 from novelmap.interfaces import Cell, LabelledPool
+from novelmap.mission.annotation import labelling_costs
 from novelmap.mission.base import Components, Learned, MissionPlan, MissionState
 from novelmap.plugin_checks import guard
-from novelmap.records import MissionRecord
-from novelmap.results import (
+from novelmap.rundir.records import MissionRecord
+from novelmap.rundir.results import (
     MEMORY_STATE,
     PLANNER_STATE,
     SEGMENTER_STATE,
@@ -50,6 +51,10 @@ def mission_record(
         seconds["pretrain"] = learned.seconds_pretrain
     labels = pool.labels[pool.labels != world.ignore_index]
     class_pixels = np.bincount(labels.ravel().astype(np.int64), minlength=world.n_classes)
+    cost = parts.config.missions.annotation_cost
+    spent = None  # uniform: the count of labels says it
+    if not (cost.uniform and cost.per_cell == 1.0):
+        spent = float(labelling_costs(pool.labels, world.ignore_index, cost).sum())
     return MissionRecord(
         mission=plan.spec.mission,
         planner=plan.planner_name,
@@ -67,6 +72,7 @@ def mission_record(
         alpha=float(alpha),
         beta=float(beta),
         calibration=learned.calibration,
+        annotation_cost=spent,
         seconds=seconds,
     )
 

@@ -6,12 +6,12 @@ from typing import Any
 
 import numpy as np
 
-from novelmap.evaluation import evaluate_map
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell, MapData
 from novelmap.mission.base import Components
+from novelmap.mission.evaluation import evaluate_map
+from novelmap.mission.scoring import NoveltyField, score_map
 from novelmap.plugin_checks import guard
-from novelmap.scoring import NoveltyField, score_map
 
 
 def evaluate_segmenter(
@@ -19,7 +19,7 @@ def evaluate_segmenter(
 ) -> tuple[tuple[dict[str, Any], np.ndarray], NoveltyField | None]:
     """``evaluate_map``'s ``(scores, prediction)`` on the evaluation map; with
     ``with_novelty`` (survey, overlap 0 only) the survey's novelty field too, from the
-    same forward passes (``novelmap.shared_forward``)."""
+    same forward passes (``novelmap.mission.shared_forward``)."""
     cfg = parts.config.evaluation
     on_test = cfg.map == "test"
     data = parts.world.test if on_test else parts.world.survey

@@ -7,10 +7,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from novelmap.flight import fly_mission
-from novelmap.heatmap import cell_novelty, heatmap_gradient
 from novelmap.interfaces import Cell, Observation
 from novelmap.mission.base import Components, MissionPlan, MissionState
+from novelmap.mission.flight import fly_mission
+from novelmap.mission.heatmap import cell_novelty, heatmap_gradient
 from novelmap.reporting import MissionEvents
 
 

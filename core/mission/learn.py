@@ -7,13 +7,13 @@ import time
 
 import numpy as np
 
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import LabelledPool, World, plugin_tags
 from novelmap.mission.base import Components, Epoch, Learned, MissionState, Phase
 from novelmap.mission.calibrate import calibrate
 from novelmap.mission.evaluate import evaluate_segmenter, score_novelty_map, shares_forward_pass
+from novelmap.mission.seeding import derive_seed
 from novelmap.plugin_checks import guard
-from novelmap.seeding import derive_seed
 
 
 def _quiet(*_args: object) -> None:
@@ -47,7 +47,7 @@ def learn(
 
     Where the evaluation predicts the survey cell by cell (``evaluation.map``
     survey, overlap 0), the novelty map is scored in the same pass: one
-    forward pass per cell gives both (``novelmap.shared_forward``).
+    forward pass per cell gives both (``novelmap.mission.shared_forward``).
     """
     phase = phase or _quiet
     t_pretrain = None

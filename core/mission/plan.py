@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from novelmap.calibration import threshold_units
 from novelmap.errors import PluginError
 from novelmap.interfaces import Candidates, Cell, MissionSpec, plugin_tags
 from novelmap.mission.base import Components, MissionPlan, MissionState
+from novelmap.mission.calibration import threshold_units
+from novelmap.mission.seeding import derive_rng
 from novelmap.mission.select import make_candidates
+from novelmap.mission.starts import mission_start
 from novelmap.plugin_checks import guard
-from novelmap.seeding import derive_rng
-from novelmap.starts import mission_start
 
 
 def plan_mission(

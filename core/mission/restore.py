@@ -20,8 +20,8 @@ from novelmap.mission.evaluate import score_novelty_map
 from novelmap.mission.learn import needs_novelty_map, refit_novelty
 from novelmap.mission.select import labelled_pool
 from novelmap.plugin_checks import guard, one_line
-from novelmap.records import MissionRecord
-from novelmap.results import MEMORY_STATE, PLANNER_STATE, SEGMENTER_STATE, RunStore
+from novelmap.rundir.records import MissionRecord
+from novelmap.rundir.results import MEMORY_STATE, PLANNER_STATE, SEGMENTER_STATE, RunStore
 
 Damaged = Callable[[str], Exception]
 

@@ -21,10 +21,10 @@ from novelmap.mission.restore import restore_run
 from novelmap.mission.select import labelled_pool, new_cells
 from novelmap.preflight import RunPlan, preflight
 from novelmap.progress import terminal_reporter
-from novelmap.records import MissionRecord
 from novelmap.registry import Registry, get_registry
 from novelmap.reporting import MissionEvents, RunEvents
-from novelmap.results import RunStore
+from novelmap.rundir.records import MissionRecord
+from novelmap.rundir.results import RunStore
 from novelmap.threads import compute_platform, torch_threads
 from novelmap.version import __version__
 

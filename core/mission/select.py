@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from novelmap.annotation import select_for_annotation
-from novelmap.flight import return_leg_start
 from novelmap.interfaces import Candidates, Cell, LabelledPool, Segmenter
+from novelmap.mission.annotation import prior_costs, select_for_annotation
 from novelmap.mission.base import Components, MissionPlan, MissionState
+from novelmap.mission.flight import return_leg_start
+from novelmap.mission.seeding import derive_rng
 from novelmap.plugin_checks import guard
-from novelmap.seeding import derive_rng
 
 
 def new_cells(
@@ -21,7 +21,7 @@ def new_cells(
 ) -> list[Cell]:
     """The cells to annotate after flying ``path``: the candidates, or under
     ``missions.annotation_budget`` those the acquisition rule picks
-    (``novelmap.annotation``), in candidates' order.
+    (``novelmap.mission.annotation``), in candidates' order.
 
     The candidates (``missions.candidates``) are the flown cells (not on the
     return leg unless ``missions.collect_return_path``, not already in the
@@ -93,6 +93,7 @@ def make_candidates(
         mission=mission,
         read_images=lambda which: grid.stack_images(survey, list(which)),
         read_pool_labels=lambda: grid.stack_labels(survey, list(pool_cells), world.ignore_index),
+        costs=prior_costs(len(cells), parts.config.missions.annotation_cost),
     )
 
 

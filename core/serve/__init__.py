@@ -4,7 +4,7 @@ A companion computer posts the image it took at its current cell and gets
 the next cell back (``docs/serve.md``). The service holds, per session, the
 segmenter, the novelty estimator and the planners of a pipeline config, and
 runs the pipeline's own mission steps (``novelmap.mission``,
-``novelmap.flight.Flight``), so a replayed world flies what ``novelmap run``
+``novelmap.mission.flight.Flight``), so a replayed world flies what ``novelmap run``
 flies. Sessions persist in a state directory across restarts.
 """
 

@@ -47,12 +47,12 @@ import numpy as np
 
 from novelmap.config import PipelineConfig
 from novelmap.errors import PluginError, UserError
-from novelmap.flight import Flight
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell, LabelledPool, World
 from novelmap.mission.base import Components, MissionPlan, MissionState
 from novelmap.mission.build import build_components, initial_state
 from novelmap.mission.commit import planner_state, save_segmenter
+from novelmap.mission.flight import Flight
 from novelmap.mission.fly import observation_from_heatmap, observe
 from novelmap.mission.learn import learn
 from novelmap.mission.plan import plan_mission
@@ -61,7 +61,7 @@ from novelmap.mission.select import new_cells
 from novelmap.plugin_checks import one_line
 from novelmap.preflight import RunPlan
 from novelmap.registry import Registry
-from novelmap.results import json_safe
+from novelmap.rundir.results import json_safe
 from novelmap.serve.codec import Limits, check_labels, decode_image
 from novelmap.serve.errors import ApiError
 from novelmap.serve.store import SESSION_ID, StateStore

@@ -15,7 +15,7 @@
 
 Commit point: an event (a session or mission opened, an image observed, a
 mission ended, labels uploaded, a retrain finished) writes its files first,
-each atomically (``novelmap.results.atomic_write``: a temporary name, then a
+each atomically (``novelmap.rundir.results.atomic_write``: a temporary name, then a
 rename), and rewrites ``session.json`` last: that rename is the commit.
 Files an interrupted event left behind are not referenced by ``session.json``
 and are overwritten or removed later; temporary files are removed when the
@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from novelmap.dirlock import LOCK
 from novelmap.errors import DamagedRunError, UserError
-from novelmap.results import (
+from novelmap.rundir.dirlock import LOCK
+from novelmap.rundir.results import (
     OwnedDirectory,
     atomic_write,
     json_safe,

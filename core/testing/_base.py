@@ -170,3 +170,15 @@ def check_get_params(plugin: PluginUnderTest) -> None:
     )
     again = type(obj)(**params).get_params()
     assert again == params, f"{type(obj).__name__}(**get_params()).get_params() gave {again!r}"
+
+
+def expect_refusal_before_fit(call: Callable[[], Any], what: str) -> None:
+    """``call()`` on an unfitted plugin must raise: whatever it returned instead would be
+    made up (the ``AssertionError`` names ``what`` and the type it returned)."""
+    try:
+        out = call()
+    except Exception:
+        return
+    raise AssertionError(
+        f"{what} before fit() returned {type(out).__name__}; expected an exception"
+    )

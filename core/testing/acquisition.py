@@ -15,8 +15,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from novelmap.annotation import check_selection
 from novelmap.interfaces import AcquisitionRule, AcquisitionTags, Candidates, Cell
+from novelmap.mission.annotation import check_selection
 from novelmap.testing import toys
 from novelmap.testing._base import Check, PluginUnderTest, check_get_params, checks_of
 

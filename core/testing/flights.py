@@ -4,7 +4,7 @@ A novelty field is a patch-wise map of the whole site, ``(rows * P, cols * P)``
 with ``P = PATCHES``; the heatmap of a cell is its ``P x P`` block, and the
 observation carries the mean and gradient the pipeline would derive from it.
 
-:func:`fly` flies a mission under the host's own rules (``novelmap.flight``);
+:func:`fly` flies a mission under the host's own rules (``novelmap.mission.flight``);
 :func:`record_flight` flies it without enforcing them, mirroring only when the
 host stops asking, so that each rule can be checked on its own.
 :func:`missions` draws random missions with hypothesis.
@@ -20,11 +20,11 @@ from typing import Any, NamedTuple
 import numpy as np
 from hypothesis import strategies as st
 
-from novelmap.calibration import novelty_thresholds
-from novelmap.flight import as_cell, fly_mission
-from novelmap.grid import manhattan
-from novelmap.heatmap import cell_novelty, heatmap_gradient
+from novelmap.geo.grid import manhattan
 from novelmap.interfaces import DIRECTIONS, Cell, MissionMemory, MissionSpec, Observation, Planner
+from novelmap.mission.calibration import novelty_thresholds
+from novelmap.mission.flight import as_cell, fly_mission
+from novelmap.mission.heatmap import cell_novelty, heatmap_gradient
 
 PATCHES = 8
 
@@ -224,7 +224,7 @@ class Trace:
 def record_flight(planner: Planner, spec: MissionSpec, observe: Observe) -> Trace:
     """Fly ``planner`` like the host but without enforcing its rules, and return the trace.
 
-    As in ``novelmap.flight``: ``reset(spec)``, then ``step()`` with the
+    As in ``novelmap.mission.flight``: ``reset(spec)``, then ``step()`` with the
     observation at the current cell, until it returns ``None`` or a move has
     spent the last unit of energy (the host then stops calling ``step()``).
     A move off the grid, or a value that is no cell, ends the recording.

@@ -12,11 +12,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from novelmap.heatmap import cell_novelty
 from novelmap.interfaces import NoveltyEstimator
+from novelmap.mission.heatmap import cell_novelty
 from novelmap.plugin_checks import check_heatmaps
 from novelmap.testing import toys
-from novelmap.testing._base import Check, PluginUnderTest, check_get_params, checks_of
+from novelmap.testing._base import (
+    Check,
+    PluginUnderTest,
+    check_get_params,
+    checks_of,
+    expect_refusal_before_fit,
+)
 
 SEED = 3
 
@@ -90,12 +96,8 @@ def check_batch_independent(plugin: PluginUnderTest) -> None:
 def check_score_before_fit_raises(plugin: PluginUnderTest) -> None:
     """``score`` on an unfitted estimator raises instead of returning made-up heatmaps."""
     estimator = plugin.build()
-    try:
-        out = estimator.score(toys.novel_images(), toys.cells_for(1))
-    except Exception:
-        return
-    raise AssertionError(
-        f"score() before fit() returned {type(out).__name__}; expected an exception"
+    expect_refusal_before_fit(
+        lambda: estimator.score(toys.novel_images(), toys.cells_for(1)), "score()"
     )
 
 

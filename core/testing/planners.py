@@ -7,7 +7,7 @@ the pipeline would: the spec carries ``cell_novelty`` only for planners with
 called once a move has spent the last unit of energy. The path rules are
 checked one by one on an unenforced flight (``flights.record_flight``), so a
 failure names the rule; ``accepted_by_host`` then flies under
-``novelmap.flight`` itself.
+``novelmap.mission.flight`` itself.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from novelmap.errors import PlannerError
-from novelmap.flight import fly_mission
-from novelmap.grid import manhattan
+from novelmap.geo.grid import manhattan
 from novelmap.interfaces import Cell, MissionSpec, Observation, Planner, plugin_tags
+from novelmap.mission.flight import fly_mission
 from novelmap.testing._base import Check, PluginUnderTest, checks_of
 from novelmap.testing.flights import (
     Mission,
@@ -154,7 +154,7 @@ def check_respects_energy(plugin: PluginUnderTest) -> None:
 
 
 def check_accepted_by_host(plugin: PluginUnderTest) -> None:
-    """``novelmap.flight.fly_mission``, the pipeline's own rules, accepts every mission."""
+    """``novelmap.mission.flight.fly_mission``, the pipeline's own rules, accepts every mission."""
 
     def test(mission: Mission) -> None:
         planner = plugin.build()

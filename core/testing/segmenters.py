@@ -17,7 +17,13 @@ import numpy as np
 from novelmap.interfaces import Segmenter
 from novelmap.plugin_checks import check_proba
 from novelmap.testing import toys
-from novelmap.testing._base import Check, PluginUnderTest, check_get_params, checks_of
+from novelmap.testing._base import (
+    Check,
+    PluginUnderTest,
+    check_get_params,
+    checks_of,
+    expect_refusal_before_fit,
+)
 
 SEED = 5
 
@@ -132,13 +138,7 @@ def check_save_load_round_trip(plugin: PluginUnderTest) -> None:
 
 def check_predict_before_fit_raises(plugin: PluginUnderTest) -> None:
     """``predict_proba`` on an unfitted segmenter raises instead of guessing."""
-    try:
-        out = plugin.build().predict_proba(_images())
-    except Exception:
-        return
-    raise AssertionError(
-        f"predict_proba() before fit() returned {type(out).__name__}; expected an exception"
-    )
+    expect_refusal_before_fit(lambda: plugin.build().predict_proba(_images()), "predict_proba()")
 
 
 CHECKS: tuple[Check, ...] = checks_of(

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from novelmap.grid import Grid
-from novelmap.interfaces import Cell, EpochCallback, LabelledPool, Segmenter
+from novelmap.geo.grid import Grid
+from novelmap.interfaces import Cell, LabelledPool, Segmenter
 
 #: Class colours: 0 red, 1 green, 2 blue. Blue is equidistant from the other two.
 COLOURS = np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9]], dtype=np.float32)
@@ -81,16 +81,8 @@ class ToySegmenter(Segmenter):
         self.sharpness = sharpness
         self.noise = noise
 
-    def fit(
-        self,
-        images: np.ndarray,
-        labels: np.ndarray,
-        *,
-        n_classes: int,
-        ignore_index: int,
-        seed: int,
-        on_epoch: EpochCallback | None = None,
-    ) -> ToySegmenter:
+    def fit(self, images, labels, *, n_classes, ignore_index, seed, on_epoch=None):
+        # The signature is Segmenter.fit's (novelmap.interfaces), types and all.
         pixels = np.asarray(images, dtype=np.float64).reshape(-1, images.shape[-1])
         flat = np.asarray(labels).ravel()
         self.means_ = np.full((n_classes, pixels.shape[1]), np.nan)

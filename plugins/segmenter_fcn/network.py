@@ -391,29 +391,15 @@ class FCN8s(nn.Module):
         raise AssertionError("unreachable")
 
 
-def empty_fcn8s(
-    in_channels: int,
-    n_classes: int,
-    *,
-    width: float = 1.0,
-    batch_norm: bool = True,
-    dropout: float = 0.5,
-    upsampling: str = "learned",
-) -> FCN8s:
+def empty_fcn8s(in_channels: int, n_classes: int, **options) -> FCN8s:
     """An FCN-8s on the CPU with uninitialised memory, for ``load_state_dict``.
 
-    Built on the ``meta`` device first, so no initialiser runs (and none
-    draws from torch's global generator).
+    ``options`` are ``FCN8s``'s keyword arguments (width, batch_norm, ...).
+    Built on the ``meta`` device first, so no initialiser runs (and none draws
+    from torch's global generator).
     """
     with torch.device("meta"):
-        net = FCN8s(
-            in_channels,
-            n_classes,
-            width=width,
-            batch_norm=batch_norm,
-            dropout=dropout,
-            upsampling=upsampling,
-        )
+        net = FCN8s(in_channels, n_classes, **options)
     return net.to_empty(device="cpu")
 
 

@@ -600,40 +600,24 @@ class FCNSegmenter(Configurable, Segmenter):
 
     def predict_proba(self, images: np.ndarray) -> np.ndarray:
         """Softmax probabilities ``(N, H, W, K)`` float32, ``predict_batch_size`` cells at a time."""
-        out = None
-        for part, proba, _ in self._forward_batches(images, "predict_proba", None, logits=True):
-            if out is None:
-                out = np.empty((len(images), *proba.shape[1:]), dtype=np.float32)
-            out[part] = proba.numpy()
-        return out
+        batches = self._forward_batches(images, "predict_proba", None, logits=True)
+        return _gather(len(images), 1, ((part, proba) for part, proba, _ in batches))[0]
 
     def embed(self, images: np.ndarray, layer: str | None = None) -> np.ndarray:
         """Post-ReLU activations of ``layer`` (default ``embedding_layer``) as
         ``(N, ceil(H / stride), ceil(W / stride), D)`` float32; the forward pass
         stops at that layer."""
         layer = self._check_layer(layer)
-        out = None
-        for part, _, feats in self._forward_batches(images, "embed", layer, logits=False):
-            if out is None:
-                out = np.empty((len(images), *feats.shape[1:]), dtype=np.float32)
-            out[part] = feats.numpy()
-        return out
+        batches = self._forward_batches(images, "embed", layer, logits=False)
+        return _gather(len(images), 1, ((part, feats) for part, _, feats in batches))[0]
 
     def predict_and_embed(
         self, images: np.ndarray, layer: str | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """``predict_proba`` and ``embed`` from one forward pass per batch."""
         layer = self._check_layer(layer)
-        probas = embeddings = None
-        for part, proba, feats in self._forward_batches(
-            images, "predict_and_embed", layer, logits=True
-        ):
-            if probas is None:
-                probas = np.empty((len(images), *proba.shape[1:]), dtype=np.float32)
-                embeddings = np.empty((len(images), *feats.shape[1:]), dtype=np.float32)
-            probas[part] = proba.numpy()
-            embeddings[part] = feats.numpy()
-        return probas, embeddings
+        batches = self._forward_batches(images, "predict_and_embed", layer, logits=True)
+        return _gather(len(images), 2, batches)
 
     # -- Monte-Carlo dropout -------------------------------------------------
     def _sample_batches(self, images: np.ndarray, samples: int, seed: int, what: str):
@@ -1006,3 +990,16 @@ def _state_dict_mismatch(expected: dict, found: dict) -> str | None:
                 f"the network needs {tuple(want.shape)}"
             )
     return None
+
+
+def _gather(n: int, k: int, batches) -> tuple[np.ndarray | None, ...]:
+    """The ``k`` tensors of ``(slice, tensor, ...)`` batches, each stacked into one
+    float32 array of ``n`` rows (allocated from the first batch's shapes; None each
+    without a batch)."""
+    out: tuple[np.ndarray, ...] | None = None
+    for part, *tensors in batches:
+        if out is None:
+            out = tuple(np.empty((n, *t.shape[1:]), dtype=np.float32) for t in tensors)
+        for array, tensor in zip(out, tensors, strict=True):
+            array[part] = tensor.numpy()
+    return out if out is not None else (None,) * k

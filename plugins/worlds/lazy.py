@@ -1,4 +1,4 @@
-"""Image rasters read window by window (``novelmap.windowed``), for the ``orthomosaic`` world.
+"""Image rasters read window by window (``novelmap.geo.windowed``), for the ``orthomosaic`` world.
 
 An image is read lazily when GDAL reads it (a TIFF or one of
 ``raster.GDAL_SUFFIXES``, not PNG or JPEG, which stay with OpenCV), rasterio

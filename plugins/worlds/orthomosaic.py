@@ -625,7 +625,7 @@ def _strips(rule: Validity, shape: tuple[int, int], rows: int = 1024):
 
 @dataclass(frozen=True, eq=False)
 class _ClassIdWindows:
-    """Decoder of class-id label windows (``novelmap.windowed``): the checks and
+    """Decoder of class-id label windows (``novelmap.geo.windowed``): the checks and
     look-ups of the eager path, window by window; no-data pixels unlabelled."""
 
     path: str

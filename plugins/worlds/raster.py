@@ -11,7 +11,7 @@ and PNG included): its size, bands and dtype, its georeferencing (CRS and
 affine transform) and whether its bands carry masks (nodata values, alpha,
 internal masks). The ``orthomosaic`` world uses it for georeferencing, for
 nodata from the file's metadata, and to read large rasters window by window
-(``novelmap.windowed``).
+(``novelmap.geo.windowed``).
 
 ``alignment_problem`` compares a companion raster's georeferencing (a label
 raster's) with its image's: the same CRS (rasterio's CRS equality), the same

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from novelmap.errors import PlannerError
-from novelmap.grid import manhattan
+from novelmap.geo.grid import manhattan
 from novelmap.interfaces import Cell, MissionSpec, Observation, Planner
 from novelmap.plugin_checks import guard, short_repr
 

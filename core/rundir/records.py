@@ -43,6 +43,10 @@ class MissionRecord(Mapping[str, Any]):
     beta: float | None = None
     #: Where alpha and beta came from, in words.
     calibration: str | None = None
+    #: What labelling the pool after this mission cost, in ``missions.annotation_cost``'s
+    #: unit; left out where every cell costs the same (then it is ``labelled_images``
+    #: times ``per_cell``).
+    annotation_cost: float | None = None
     #: Seconds per phase: fly, train, refit, evaluate.
     seconds: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -111,6 +115,7 @@ _TYPES = {
     "pixel_accuracy": "a number",
     "alpha": "a number",
     "beta": "a number",
+    "annotation_cost": "a number",
     "start": "a cell",
     "iou": "an object",
     "pool_class_pixels": "an object",

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell, MapData, NoveltyEstimator
 
 

@@ -3,7 +3,7 @@
 ``render_world_png`` is what ``novelmap world CONFIG --png FILE`` draws; it is
 meant for a person checking that a world looks right, so the maps are
 block-averaged to about ``MAX_PANEL_PX`` px before plotting. Class colours come
-from ``novelmap.palette.class_palette``: the world's own ``class_colours`` where
+from ``novelmap.geo.palette.class_palette``: the world's own ``class_colours`` where
 it has them, fixed colours for the usual names (water is blue in every world)
 and, for the rest, a qualitative palette whose colours are told apart easily.
 Sizes are written width x height, as image tools do.
@@ -17,8 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from novelmap.errors import UserError
-from novelmap.interfaces import MapData, World
-from novelmap.palette import (  # noqa: F401  (FIXED_COLOURS, IGNORE_COLOUR: re-exported)
+from novelmap.geo.palette import (  # noqa: F401  (FIXED_COLOURS, IGNORE_COLOUR: re-exported)
     FIXED_COLOURS,
     IGNORE_COLOUR,
     RGB,
@@ -26,7 +25,8 @@ from novelmap.palette import (  # noqa: F401  (FIXED_COLOURS, IGNORE_COLOUR: re-
     colour_lookup,
     ignore_colour,
 )
-from novelmap.windowed import is_lazy, thumbnail
+from novelmap.geo.windowed import is_lazy, thumbnail
+from novelmap.interfaces import MapData, World
 
 MAX_PANEL_PX = 1200
 
@@ -34,7 +34,7 @@ MAX_PANEL_PX = 1200
 def class_colours(
     class_names: Sequence[str], user_colours: Sequence[Sequence[int] | None] | None = None
 ) -> dict[str, RGB]:
-    """A colour (0-255 RGB) for every class name: ``novelmap.palette.class_palette``
+    """A colour (0-255 RGB) for every class name: ``novelmap.geo.palette.class_palette``
     as a dict. ``user_colours`` is ``World.class_colours``, used where given."""
     return dict(zip(class_names, class_palette(class_names, user_colours), strict=True))
 

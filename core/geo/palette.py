@@ -20,7 +20,7 @@ two medium blues such as matplotlib's ``#1f77b4`` and novelmap's water blue
 differ by only about 9 (CIE76 puts them 27 apart, which is why it is not
 used: it overstates differences among blues). Everything depends only on the
 names and the user's colours, so a class keeps its colour from figure to
-figure and in the GeoTIFF colour table (``novelmap.geo_output``).
+figure and in the GeoTIFF colour table (``novelmap.geo.geo_output``).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ mission's folder ``missions/NNN/`` (see ``docs/outputs.md``):
 ``prediction.tif``
     The segmenter's class ids (uint8) over the grid's extent, in the survey's
     CRS and transform, with a colour table of the class colours
-    (``novelmap.palette``), nodata 255 (outside the map, with
+    (``novelmap.geo.palette``), nodata 255 (outside the map, with
     ``border: pad``), class names as ``class_<id>`` tags, and
     ``prediction.qml`` beside it: a QGIS style with the class names in the
     legend, which QGIS loads with the raster. Only when the map evaluated is
@@ -28,7 +28,7 @@ mission's folder ``missions/NNN/`` (see ``docs/outputs.md``):
     the orthomosaic uses, and GDAL, QGIS and geopandas read the member.
 ``path.wgs84.geojson``, ``path.plan``
     The same features in RFC 7946 WGS84 lon/lat, and a QGroundControl mission
-    (``novelmap.qgc_plan``) through the same cell centres, when the CRS can be
+    (``novelmap.geo.qgc_plan``) through the same cell centres, when the CRS can be
     transformed to WGS84: skipped without a CRS or for a local (engineering)
     one. For the lawnmower baselines the plan is a flight to repeat for real;
     for adaptive planners it records what was flown, since their next move
@@ -38,7 +38,7 @@ Cell ``(r, c)`` covers pixel rows ``r*S .. (r+1)*S`` and columns
 ``c*S .. (c+1)*S`` (``S`` the cell size); its centre is pixel
 ``x = (c + 0.5) * S, y = (r + 0.5) * S``, mapped through the affine transform
 (pixel corners, as in rasterio). Every file is written to a temporary name in
-the folder and renamed into place (``novelmap.results.atomic_write``).
+the folder and renamed into place (``novelmap.rundir.results.atomic_write``).
 """
 
 from __future__ import annotations
@@ -52,11 +52,11 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
+from novelmap.geo.palette import class_palette, ignore_colour
+from novelmap.geo.qgc_plan import qgc_plan
 from novelmap.interfaces import Cell, World
-from novelmap.palette import class_palette, ignore_colour
-from novelmap.qgc_plan import qgc_plan
-from novelmap.results import atomic_write, json_safe, write_json, write_text
+from novelmap.rundir.results import atomic_write, json_safe, write_json, write_text
 
 NODATA_CLASS = 255
 #: GeoTIFFs larger than this many pixels a side get internal overviews (faster in QGIS).

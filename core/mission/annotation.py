@@ -11,16 +11,24 @@ mission loop does around it, the same for every rule:
   every such rule starts from the same mission-1 pool;
 * the rule's answer is checked (exactly K distinct indices of candidates)
   and returned as cells in the candidates' order, whatever order it came in.
+
+What labelling costs (``missions.annotation_cost``) is counted here too:
+:func:`labelling_costs` of the labels annotation revealed, and
+:func:`prior_costs`, the part a rule can know before (``Candidates.costs``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from novelmap.errors import PluginError
 from novelmap.interfaces import AcquisitionRule, Candidates, Cell
+
+if TYPE_CHECKING:  # the plugin API imports this module; the config is not its business
+    from novelmap.config import AnnotationCostConfig
 
 
 def spread_along_path(cells: Sequence[Cell], budget: int) -> list[Cell]:
@@ -80,3 +88,32 @@ def select_for_annotation(
         return spread_along_path(cells, budget)
     picked = rule.select(candidates, budget, rng=rng)
     return [cells[i] for i in check_selection(picked, len(cells), budget, label)]
+
+
+def boundary_edges(labels: np.ndarray, ignore_index: int) -> np.ndarray:
+    """Per image of ``labels`` ``(N, H, W)``: the pixel edges (4-neighbours) between two
+    different classes, edges touching an ignored pixel left out."""
+    labels = np.asarray(labels)
+    known = labels != ignore_index
+    across = (labels[:, :, 1:] != labels[:, :, :-1]) & known[:, :, 1:] & known[:, :, :-1]
+    down = (labels[:, 1:, :] != labels[:, :-1, :]) & known[:, 1:, :] & known[:, :-1, :]
+    return across.sum(axis=(1, 2)) + down.sum(axis=(1, 2))
+
+
+def labelling_costs(
+    labels: np.ndarray, ignore_index: int, cost: AnnotationCostConfig
+) -> np.ndarray:
+    """What labelling each image of ``labels`` ``(N, H, W)`` cost: ``per_cell`` plus
+    ``per_boundary_px`` per edge between two classes (:func:`boundary_edges`)."""
+    n = len(labels)
+    if cost.per_boundary_px == 0 or n == 0:
+        return np.full(n, cost.per_cell)
+    return cost.per_cell + cost.per_boundary_px * boundary_edges(labels, ignore_index)
+
+
+def prior_costs(n: int, cost: AnnotationCostConfig) -> np.ndarray:
+    """The cost of each of ``n`` cells known before they are labelled, read-only:
+    ``per_cell`` (the boundary part is what annotation reveals, like the labels)."""
+    out = np.full(n, cost.per_cell)
+    out.flags.writeable = False
+    return out

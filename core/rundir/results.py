@@ -47,9 +47,9 @@ from typing import Any, Self, TextIO
 import numpy as np
 import yaml
 
-from novelmap.dirlock import LOCK, DirectoryLock, current_umask
 from novelmap.errors import DamagedRunError, UserError
-from novelmap.records import MissionRecord
+from novelmap.rundir.dirlock import LOCK, DirectoryLock, current_umask
+from novelmap.rundir.records import MissionRecord
 from novelmap.version import __version__
 
 MARKER = ".novelmap-run"
@@ -66,9 +66,9 @@ SEGMENTER_STATE = "segmenter.pt"
 PLANNER_STATE = "planners.json"
 MEMORY_STATE = "memory.npz"
 #: The files novelmap writes into ``missions/NNN/`` (the geodata's names are
-#: ``novelmap.geo_output``'s) and into its ``state/``: resume removes these
+#: ``novelmap.geo.geo_output``'s) and into its ``state/``: resume removes these
 #: names and no others.
-#: The geodata ``novelmap.geo_output`` writes, in the order it writes them.
+#: The geodata ``novelmap.geo.geo_output`` writes, in the order it writes them.
 GEODATA_FILES = (
     "prediction.tif",
     "prediction.qml",
@@ -186,7 +186,7 @@ def _crash_point(where: str, mission: int) -> None:
 
 class OwnedDirectory:
     """A directory novelmap writes into only if it is new, empty or marked as its own,
-    held by one process at a time (``novelmap.dirlock``).
+    held by one process at a time (``novelmap.rundir.dirlock``).
 
     A kind of directory sets the class attributes: ``MARKER`` (the file written
     first, that makes the directory novelmap's), ``NOUN`` and ``NOUNS`` (what it is
@@ -229,7 +229,7 @@ class OwnedDirectory:
 
     def lock(self) -> None:
         """Hold the directory for this process; a second one is refused in one line
-        (see ``novelmap.dirlock``: a killed holder's lock is taken over)."""
+        (see ``novelmap.rundir.dirlock``: a killed holder's lock is taken over)."""
         self._lock.acquire()
 
     def unlock(self) -> None:

@@ -31,10 +31,10 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from novelmap import metrics
 from novelmap.errors import UserError
-from novelmap.grid import Grid
+from novelmap.geo.grid import Grid
 from novelmap.interfaces import Cell, MapData, Segmenter
+from novelmap.mission import metrics
 
 #: A predicted block: ``(y0, y1, x0, x1)`` in grid-extent pixels, and its labels.
 Block = tuple[tuple[int, int, int, int], np.ndarray]
@@ -197,7 +197,7 @@ def evaluate_map(
     label map; ``scores`` is JSON-ready: ``confusion``, a ``K x K`` list of
     ints (rows = truth); ``iou``, a list with ``None`` for classes absent from
     truth and prediction; ``miou``, the mean over the other classes
-    (``novelmap.metrics``); ``pixel_accuracy``; and ``pixels``, the number of
+    (``novelmap.mission.metrics``); ``pixel_accuracy``; and ``pixels``, the number of
     pixels evaluated. Only labelled pixels inside grid cells count.
     ``on_batch`` as in :func:`iter_predicted_blocks`.
     """

@@ -87,7 +87,7 @@ class Grid:
     def _crop(self, array, cell: tuple[int, int], pad: int, fill) -> np.ndarray:
         """The cell's window widened by ``pad``, as a new ndarray; outside the map is ``fill``.
 
-        ``array`` is an ndarray or a lazy map array (``novelmap.windowed``): it is
+        ``array`` is an ndarray or a lazy map array (``novelmap.geo.windowed``): it is
         only asked for ``shape``, ``dtype`` and one 2-D slice inside the map, so a
         lazy one reads just this window from disk."""
         if not self.contains(cell):
