@@ -152,3 +152,48 @@ def _edges_of(config, registry, cell) -> int:
     world = plan.source.load()
     labels = plan.grid.stack_labels(world.survey, [cell], world.ignore_index)
     return int(boundary_edges(labels, world.ignore_index)[0])
+
+
+def _costed_matrix(directory, costs_by_seed):
+    from support_experiments import TINY_BASE, record, write_matrix, write_run
+
+    runs = []
+    for seed, costs in enumerate(costs_by_seed):
+        config = {
+            **TINY_BASE,
+            "seed": seed,
+            "missions": {**TINY_BASE["missions"], "annotation_cost": {"unit": "minutes"}},
+        }
+        recs = [record(k + 1, 0.2 + 0.1 * k, 4 * (k + 1)) for k in range(len(costs))]
+        for rec, cost in zip(recs, costs, strict=True):
+            if cost is not None:
+                rec["annotation_cost"] = cost
+        name = f"seed={seed}"
+        write_run(directory / name, config, recs)
+        runs.append((name, {"seed": seed}))
+    write_matrix(directory, runs)
+
+
+def test_the_summary_shows_what_the_labels_cost_over_seeds(tmp_path):
+    from novelmap.experiments.summary import summarize, summary_markdown, summary_rows
+
+    _costed_matrix(tmp_path, [[3.0, 9.0, 12.0], [2.0, 8.0, 14.0]])
+    summary = summarize(tmp_path)
+    (method,) = summary.methods
+    assert method.annotation_cost.mean == pytest.approx(13.0)  # the last missions' 12 and 14
+    assert method.cost_unit == "minutes"
+    (row,) = summary_rows(summary)
+    assert row["annotation_cost_mean"] == pytest.approx(13.0)
+    assert row["annotation_cost_unit"] == "minutes"
+    text = summary_markdown(summary)
+    assert "### Labelling cost" in text and "13.0 ± " in text and "minutes" in text
+
+
+def test_without_priced_runs_the_summary_has_no_cost(tmp_path):
+    from novelmap.experiments.summary import summarize, summary_markdown, summary_rows
+
+    _costed_matrix(tmp_path, [[None] * 3, [None] * 3])
+    summary = summarize(tmp_path)
+    assert summary.methods[0].annotation_cost is None
+    assert not any(k.startswith("annotation_cost") for k in summary_rows(summary)[0])
+    assert "Labelling cost" not in summary_markdown(summary)

@@ -543,6 +543,10 @@ class MethodSummary:
     has_ceiling: bool = False
     #: The mIoU target (90 % of the ceiling) when the method's runs share one world.
     ceiling_target: float | None = None
+    #: What the labels of the last mission's pool cost (``missions.annotation_cost``),
+    #: over runs whose records carry it (``None``: every cell cost the same), and its unit.
+    annotation_cost: Interval | None = None
+    cost_unit: str | None = None
     labels_vs_random_pool: float | None = None
     labels_vs_random_walk: float | None = None
     auc_vs_random_pool: float | None = None
@@ -746,6 +750,7 @@ def _summarize_method(
     balances = [b for b in balances if b is not None]
     forgotten = [forgotten_classes(r.records) for r in runs if has_class_ious(r.records)]
     to_ceiling, ceiling_reached, has_ceiling, ceiling_target = _to_ceiling(runs, ceilings or {})
+    spent = [_number(r.records[-1]["annotation_cost"]) for r in runs if _costed(r)]
     return MethodSummary(
         label=method.label,
         assignment=method.assignment,
@@ -776,7 +781,18 @@ def _summarize_method(
         ceiling_reached=ceiling_reached,
         has_ceiling=has_ceiling,
         ceiling_target=ceiling_target,
+        annotation_cost=mean_interval(spent) if spent else None,
+        cost_unit=_cost_unit(runs[0].config) if spent else None,
     )
+
+
+def _costed(run: RunData) -> bool:
+    return bool(run.records) and run.records[-1].get("annotation_cost") is not None
+
+
+def _cost_unit(config: Mapping[str, Any]) -> str:
+    cost = (config.get("missions") or {}).get("annotation_cost") or {}
+    return str(cost.get("unit", "cells"))
 
 
 def _compare_to_lawnmowers(methods: list[MethodSummary]) -> None:
@@ -869,6 +885,9 @@ def summary_rows(summary: Summary) -> list[dict[str, Any]]:
                 value = getattr(m, f"{stat}_vs_{name}")
                 row[f"{stat}_vs_{name}"] = "" if value is None else value
             row[f"{name}_method"] = getattr(m, f"{name}_of") or ""
+        if any(other.annotation_cost is not None for other in summary.methods):
+            row.update(_interval_columns("annotation_cost", m.annotation_cost))
+            row["annotation_cost_unit"] = m.cost_unit or ""
         rows.append(row)
     return rows
 
@@ -908,6 +927,30 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + [""]
 
 
+def _cost_table(methods: Sequence[MethodSummary]) -> list[str]:
+    """What the labels cost (``missions.annotation_cost``), where any run priced them."""
+    costed = [m for m in methods if m.annotation_cost is not None]
+    if not costed:
+        return []
+    lines = [
+        "### Labelling cost",
+        "",
+        "What the pool's labels cost after the last mission (`missions.annotation_cost`: "
+        "per cell plus per pixel of class boundary), beside the labels it holds.",
+        "",
+    ]
+    rows = [
+        [
+            m.label,
+            str(m.n_runs),
+            f"{fmt(m.annotation_cost, 1)} {m.cost_unit}",
+            fmt(m.labelled[-1], 1),
+        ]
+        for m in costed
+    ]
+    return lines + _table(["method", "n", "cost", "labels"], rows)
+
+
 def markdown_tables(summary: Summary) -> list[str]:
     """The summary's tables as Markdown lines (``summary.md`` and the report share them)."""
     ms = summary.methods
@@ -943,6 +986,7 @@ def markdown_tables(summary: Summary) -> list[str]:
     lines += _table(
         ["method", f"images to mIoU ≥ {summary.target:g}", "vs best lawnmower", auc_head], rows
     )
+    lines += _cost_table(ms)
 
     lines += [
         "### Cells re-flown",
