@@ -362,6 +362,9 @@ EXAMPLE_COUNTS = {
     "labels-core": 25,
     "labels-core-dubai1": 25,
     "labels-core-dubai4": 25,
+    "labels-core-dubai5": 25,
+    "labels-oracle": 30,
+    "labels-plan-on": 10,
     "labels-dubai1": 100,
     "labels-dubai4": 100,
     "labels-dubai5": 100,
@@ -373,6 +376,8 @@ EXAMPLE_OUTPUTS = {
     "labels-core": "runs/labels",
     "labels-core-dubai1": "runs/labels-dubai1",
     "labels-core-dubai4": "runs/labels-dubai4",
+    "labels-core-dubai5": "runs/labels-dubai5",
+    "labels-oracle": "runs/labels",
 }
 
 
@@ -388,15 +393,19 @@ def test_example_matrices_expand(name, count):
     assert matrix.description
 
 
-@pytest.mark.parametrize("world", ["", "-dubai1", "-dubai4"])
-def test_the_core_labels_runs_are_runs_of_the_full_matrix(world):
+@pytest.mark.parametrize(
+    ("part", "world", "runs"),
+    [("-core", "", 25), ("-core", "-dubai1", 25), ("-core", "-dubai4", 25)]
+    + [("-core", "-dubai5", 25), ("-oracle", "", 30)],
+)
+def test_the_core_labels_runs_are_runs_of_the_full_matrix(part, world, runs):
     # The same base and settings and a subset of the assignments: the same run names
     # and config hashes, so either matrix resumes the other's runs.
-    core, full = (load_matrix(EXAMPLES / f"labels{kind}{world}.yaml") for kind in ("-core", ""))
+    core, full = (load_matrix(EXAMPLES / f"labels{kind}{world}.yaml") for kind in (part, ""))
     assert core.base == full.base and core.output == full.output
     key = lambda a: json.dumps(a, sort_keys=True)  # noqa: E731
     assignments = {key(a) for a in expand(core)}
-    assert len(assignments) == 25 and assignments <= {key(a) for a in expand(full)}
+    assert len(assignments) == runs and assignments <= {key(a) for a in expand(full)}
 
 
 # The Dubai matrices need the assembled tiles (examples/dubai/), which tests do not have.
@@ -412,6 +421,7 @@ def test_the_core_labels_runs_are_runs_of_the_full_matrix(world):
         "stability-hard",
         "stability-random",
         "labels",
+        "labels-plan-on",
     ],
 )
 def test_example_matrices_validate_with_the_built_in_plugins(name):
