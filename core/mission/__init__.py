@@ -18,6 +18,12 @@ none calls back into its caller:
 ``run``         ``run_pipeline``: the steps composed, mission after mission
 ==============  ====================================================================
 
+The folder's other modules are what the steps compute with: the flight
+rules (``flight``), start cells (``starts``), the loop's side of annotation
+(``annotation``), the shared forward pass, map scoring and evaluation
+(``shared_forward``, ``scoring``, ``evaluation``, ``metrics``), thresholds
+(``calibration``), heatmap statistics (``heatmap``) and seeds (``seeding``).
+
 ``novelmap run`` composes them in ``run.run_mission``; the planner service
 (``novelmap.serve.sessions``) composes the same steps one request at a time.
 """
