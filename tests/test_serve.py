@@ -275,8 +275,9 @@ def test_bad_requests_get_one_line_json_errors(site, server):
                 break
             cell = answer["next"]
         assert answer["done"]
-        # A move request after the mission is over, then after it ended.
-        image = npy_bytes(grid.cell_image(survey, cell))
+        # A move request after the mission is over, then after it ended (another image:
+        # the last one again is a repost, answered again, test_serve_repost.py).
+        image = npy_bytes(np.full((64, 64, 3), 0.5, np.float32))
         _refused(client.post(f"{missions}/1/images", content=image), 409, "over", "end it")
         ended = _ok(client.post(f"{missions}/1/end"))
         _refused(client.post(f"{missions}/1/images", content=image), 409, "has ended")

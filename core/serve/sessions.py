@@ -33,6 +33,7 @@ and beta its mission flew with (stored with the mission), go through
 
 from __future__ import annotations
 
+import hashlib
 import math
 import queue
 import sys
@@ -507,8 +508,13 @@ class Session:
         """The image at the current cell of mission ``n``: score it, ask the planner, commit."""
         svc = self.service
         t_start = time.perf_counter()
+        digest = hashlib.sha256(body).hexdigest()
         with self.lock:
             m = self._mission(n)
+            repeated = self._repeated(m, digest, cell)
+            if repeated is not None:
+                seconds = {"decode": time.perf_counter() - t_start, "score": 0.0, "plan": 0.0}
+                return {**repeated, "repeated": True, "seconds": {**seconds, "commit": 0.0}}
             if m["state"] != "flying":
                 raise ApiError(409, self._not_flying(m))
             image = decode_image(body, svc.image_shape, svc.limits.decoded)
@@ -535,6 +541,25 @@ class Session:
             # Remembered once the step stands, as a replay after a restart remembers it.
             loop.remember(plan, observation)
             t2 = time.perf_counter()
+            novelty = None
+            if observation.heatmap is not None:
+                novelty = {
+                    "mean": observation.novelty,
+                    "max": float(np.nanmax(observation.heatmap)),
+                    "gradient": list(observation.gradient),
+                }
+            answer = json_safe(
+                {
+                    "mission": n,
+                    "step": step + 1,
+                    "cell": list(here),
+                    "next": None if nxt is None else list(nxt),
+                    "next_xy": None if nxt is None else svc.georef.centre(nxt),
+                    "energy_left": flight.energy,
+                    "done": flight.over,
+                    "novelty": novelty,
+                }
+            )
             try:
                 if here not in self.images:
                     self.store.write_array(self.sid, f"images/{_name(here)}.npy", image)
@@ -549,36 +574,48 @@ class Session:
                     m["path"].append(list(nxt))
                 if flight.over:
                     m["state"] = "over"
+                # The answer is committed with the step: a lost one is asked again (_repeated).
+                m["answered"] = {"sha256": digest, "answer": answer}
                 self._commit()
             except BaseException:
                 self._forget()
                 raise
             t3 = time.perf_counter()
-            novelty = None
-            if observation.heatmap is not None:
-                novelty = {
-                    "mean": observation.novelty,
-                    "max": float(np.nanmax(observation.heatmap)),
-                    "gradient": list(observation.gradient),
-                }
-            return json_safe(
-                {
-                    "mission": n,
-                    "step": step + 1,
-                    "cell": list(here),
-                    "next": None if nxt is None else list(nxt),
-                    "next_xy": None if nxt is None else svc.georef.centre(nxt),
-                    "energy_left": flight.energy,
-                    "done": flight.over,
-                    "novelty": novelty,
-                    "seconds": {
-                        "decode": t0 - t_start,
-                        "score": t1 - t0,
-                        "plan": t2 - t1,
-                        "commit": t3 - t2,
-                    },
-                }
-            )
+            seconds = {"decode": t0 - t_start, "score": t1 - t0, "plan": t2 - t1}
+            return {**answer, "repeated": False, "seconds": {**seconds, "commit": t3 - t2}}
+
+    def _repeated(
+        self, m: dict[str, Any], digest: str, cell: tuple[int, int] | None
+    ) -> dict[str, Any] | None:
+        """The stored answer of mission ``m``'s last step when this post repeats it.
+
+        A repeat is the same bytes (their SHA-256), and the same cell when the post
+        names one. The last step's cell named with other bytes is a 409: that step
+        was answered, for another image. Moves are to a 4-neighbour, so the last
+        step's cell is never the cell the mission waits for.
+        """
+        last = m.get("answered")
+        if last is None:
+            return None
+        answer = last["answer"]
+        if cell is not None and list(cell) != answer["cell"]:
+            return None
+        if digest == last["sha256"]:
+            return answer
+        if cell is None:
+            return None  # an image of the current cell
+        n = m["mission"]
+        waits = (
+            f"mission {n} waits for the image at {m['path'][-1]}"
+            if m["state"] == "flying"
+            else self._not_flying(m)
+        )
+        raise ApiError(
+            409,
+            f"step {answer['step']} of mission {n} (cell {answer['cell']}) was answered "
+            f"already, for an image with other bytes (a lost answer is asked again with the "
+            f"same image); {waits}",
+        )
 
     def _not_flying(self, m: dict[str, Any]) -> str:
         n, state = m["mission"], m["state"]
