@@ -242,7 +242,8 @@ def test_bad_requests_get_one_line_json_errors(site, server):
             client.post(
                 missions, content=b"{not json", headers={"content-type": "application/json"}
             ),
-            422,
+            400,
+            f"POST {missions}: the body is not valid JSON: expecting property name",
         )
         _refused(client.post(f"/sessions/{sid}/retrain"), 409, "nothing to train on")
         opened = _ok(client.post(missions, json={"home": [0, 0], "energy": 2}), 201)

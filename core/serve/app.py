@@ -84,7 +84,20 @@ def _validation_line(exc: RequestValidationError) -> str:
     first = errors[0]
     loc = ".".join(str(p) for p in first.get("loc", ()) if p != "body") or "body"
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    if loc == "body" and first.get("type") in ("model_attributes_type", "dict_type"):
+        return f"the body: expected a JSON object, got {type(first.get('input')).__name__}"
     return f"{loc}: {first.get('msg', 'invalid')}{more}"
+
+
+def _json_error(exc: RequestValidationError) -> str | None:
+    """What is wrong with a JSON body that does not decode (a 400), else ``None``."""
+    for error in exc.errors():
+        if error.get("type") == "json_invalid":
+            loc = error.get("loc", ())
+            why = (error.get("ctx") or {}).get("error") or "JSON decode error"
+            at = f" at offset {loc[1]}" if len(loc) > 1 and isinstance(loc[1], int) else ""
+            return f"the body is not valid JSON: {why[0].lower()}{why[1:]}{at}"
+    return None
 
 
 class BodyTooLarge(Exception):
@@ -172,6 +185,11 @@ class BodyLimit:
             chunks.append(chunk)
             more = message.get("more_body", False)
         whole: Message | None = {"type": "http.request", "body": b"".join(chunks)}
+        if whole["body"]:
+            # A JSON route's body is JSON whatever its Content-Type says (curl -d sends
+            # form-encoded): FastAPI parses only application/json, so say that.
+            headers = [(k, v) for k, v in scope["headers"] if k != b"content-type"]
+            scope = {**scope, "headers": [*headers, (b"content-type", b"application/json")]}
 
         async def replay() -> Message:
             nonlocal whole
@@ -248,6 +266,9 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        undecodable = _json_error(exc)
+        if undecodable is not None:
+            return _error(400, f"{request.method} {request.url.path[:120]}: {undecodable}")
         return _error(422, _validation_line(exc))
 
     @app.exception_handler(DamagedRunError)
