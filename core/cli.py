@@ -173,6 +173,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             host=args.host,
             port=args.port,
             state=args.state,
+            log_level=args.log_level,
         )
     except KeyboardInterrupt:
         print(
@@ -250,6 +251,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--state", help="directory of the sessions (default: output.dir of the config + '-serve')"
+    )
+    p.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning", "error"),  # novelmap.serve.server.LOG_LEVELS
+        default="info",
+        help="info: a line at start, one per request (method, path, status, ms) and one at "
+        "shutdown, on stderr; warning, error: problems only; debug: uvicorn's too "
+        "(default: %(default)s)",
     )
     p.set_defaults(func=cmd_serve)
 

@@ -21,8 +21,10 @@ moment it does, and nothing beyond the limit is ever held.
 from __future__ import annotations
 
 import contextlib
+import logging
 import re
 import sys
+import time
 import traceback
 from collections.abc import AsyncIterator, Callable
 from typing import Any
@@ -87,6 +89,37 @@ def _validation_line(exc: RequestValidationError) -> str:
     if loc == "body" and first.get("type") in ("model_attributes_type", "dict_type"):
         return f"the body: expected a JSON object, got {type(first.get('input')).__name__}"
     return f"{loc}: {first.get('msg', 'invalid')}{more}"
+
+
+#: The service's log (``novelmap serve --log-level``): access lines at INFO, one per request.
+log = logging.getLogger("novelmap.serve")
+
+
+class AccessLog:
+    """ASGI middleware, outermost: one INFO line per request once it is answered,
+    ``METHOD PATH STATUS MS ms`` (the path without its query), 413s and 500s included."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not log.isEnabledFor(logging.INFO):
+            await self.app(scope, receive, send)
+            return
+        start, status = time.perf_counter(), 0
+
+        async def logged(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, logged)
+        finally:
+            ms = (time.perf_counter() - start) * 1000
+            path = scope["path"][:200].encode("unicode_escape").decode("ascii")
+            log.info("%s %s %s %.1f ms", scope["method"], path, status or "-", ms)
 
 
 def _json_error(exc: RequestValidationError) -> str | None:
@@ -246,6 +279,7 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
     )
     app.state.service = service
     app.add_middleware(BodyLimit, limits=service.limits)
+    app.add_middleware(AccessLog)  # added last: the outermost, it sees every answer
     grid = service.grid
     label_shapes = labels_expected(
         grid.cell_size, grid.margin, grid.rows * grid.cols, service.limits.decoded

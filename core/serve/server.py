@@ -11,6 +11,7 @@ state stays consistent, since every commit is an atomic rename.
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import socket
@@ -31,6 +32,21 @@ from novelmap.serve.store import StateStore
 from novelmap.version import __version__
 
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+
+#: ``--log-level``'s choices, most verbose first.
+LOG_LEVELS = ("debug", "info", "warning", "error")
+log = logging.getLogger("novelmap.serve")
+
+
+def _log_to_stderr(level: str) -> logging.Handler:
+    """The service's log on stderr at ``level``, each line ``novelmap: ...``."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("novelmap: %(message)s"))
+    log.addHandler(handler)
+    log.setLevel(level.upper())
+    log.propagate = False
+    return handler
 
 
 def default_state_dir(output_dir: str) -> str:
@@ -158,14 +174,19 @@ def run_service(
     port: int = 8000,
     state: str | Path | None = None,
     registry: Registry | None = None,
-    log_level: str = "warning",
+    log_level: str = "info",
     announce: Callable[[str], None] | None = None,
     limits: Limits | None = None,
 ) -> None:
     """Check, then serve until SIGINT/SIGTERM; sessions stay in the state directory.
 
+    ``log_level`` (``LOG_LEVELS``): ``info`` logs a line at start, one per
+    request (``novelmap.serve.app.AccessLog``) and one at shutdown, on stderr;
+    ``warning`` and ``error`` only problems; ``debug`` uvicorn's own lines too.
     Returns once the retrain worker has stopped (see the module's docstring).
     """
+    if log_level not in LOG_LEVELS:
+        raise UserError(f"--log-level: expected one of {', '.join(LOG_LEVELS)}, got {log_level!r}")
     import uvicorn
 
     from novelmap.serve.app import create_app
@@ -180,6 +201,7 @@ def run_service(
             sock.close()
         raise
     sock = sockets[0]
+    handler = _log_to_stderr(log_level)
     try:
         bound = sock.getsockname()
         url_host = f"[{bound[0]}]" if ":" in bound[0] else bound[0]
@@ -187,6 +209,18 @@ def run_service(
 
         def started() -> None:  # uvicorn handles SIGINT and SIGTERM from here on
             say(f"novelmap: serving on http://{url_host}:{bound[1]} (state in {store.root})")
+            cfg = service.config
+            log.info(
+                "started (pid %d): world %s, planner %s, novelty %s, %d sessions, "
+                "config hash %s, novelmap %s",
+                os.getpid(),
+                cfg.world.name,
+                cfg.planner.name,
+                cfg.novelty.name,
+                len(service.sessions),
+                cfg.config_hash(),
+                __version__,
+            )
             if host not in LOOPBACK:
                 print(
                     f"novelmap: warning: listening on {host}: the API has no authentication; "
@@ -197,7 +231,8 @@ def run_service(
         server = uvicorn.Server(
             uvicorn.Config(
                 create_app(service, on_startup=started),
-                log_level=log_level,
+                # uvicorn's own lines ("Started server process", ...) only when debugging.
+                log_level="debug" if log_level == "debug" else "warning",
                 access_log=False,
                 lifespan="on",
             )
@@ -217,3 +252,5 @@ def run_service(
         finally:
             store.unlock()
             sock.close()
+            log.info("stopped: %d sessions stay in %s", len(service.sessions), store.root)
+            log.removeHandler(handler)
