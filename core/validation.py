@@ -281,7 +281,11 @@ def format_errors(
         elif kind == "literal_error":
             msg = f"expected {err['ctx']['expected']}, got {given}"
         elif kind in ("greater_than_equal", "greater_than", "less_than_equal", "less_than"):
-            noun = "an integer" if isinstance(err.get("input"), int) else "a number"
+            # The field's type names it (a whole number given to a float field is still
+            # outside "a number"'s bounds); the input's type only when the field is unknown.
+            noun = (_number_noun(info.annotation) if info else None) or (
+                "an integer" if isinstance(err.get("input"), int) else "a number"
+            )
             msg = f"expected {noun}{_bounds(info)}, got {given}"
         elif kind == "finite_number":  # .inf or .nan
             noun = (_number_noun(info.annotation) if info else None) or "a number"
