@@ -103,10 +103,42 @@ class Registry:
         if hint:
             msg += f"; did you mean {hint[0]!r}?"
         msg += f" (registered: {', '.join(known) or 'none'})"
-        raise UserError(msg)
+        raise UserError(msg + _autoload_off_note())
 
     def build(self, kind: str, name: str, params: BaseModel | dict | None = None) -> Any:
         return self.get(kind, name).build(params)
+
+
+def _autoload_off_note() -> str:
+    """Why a plugin may be missing: ``NOVELMAP_DISABLE_PLUGIN_AUTOLOAD`` skips third parties."""
+    if not os.environ.get(DISABLE_AUTOLOAD_ENV):
+        return ""
+    skipped = sorted(
+        {
+            ep.dist.name if ep.dist is not None else "?"
+            for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+        }
+        - {BUILTIN_DISTRIBUTION}
+    )
+    what = f" ({', '.join(skipped)})" if skipped else ""
+    return (
+        f"; {DISABLE_AUTOLOAD_ENV} is set, so only novelmap's built-ins are loaded and "
+        f"{len(skipped)} installed plugin distributions{what} are not: unset it to use them"
+    )
+
+
+def _unknown_hooks(pm: pluggy.PluginManager, plugin: object) -> str:
+    """The hooks ``plugin`` implements that no hookspec declares, each with a did-you-mean."""
+    known = [name for name, caller in vars(pm.hook).items() if getattr(caller, "spec", None)]
+    parts = []
+    for name, caller in sorted(vars(pm.hook).items()):
+        if getattr(caller, "spec", True) is not None:
+            continue
+        if not any(impl.plugin is plugin for impl in caller.get_hookimpls()):
+            continue
+        hint = difflib.get_close_matches(name, known, n=1)
+        parts.append(f"{name!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+    return ", ".join(parts)
 
 
 def _declared_params(factory: Callable[..., Any]) -> type[BaseModel] | None:
@@ -158,16 +190,27 @@ def make_plugin_manager(
                 f"plugin {ep.name!r} from distribution {dist!r} failed to import: {exc} "
                 f"(set {DISABLE_AUTOLOAD_ENV}=1 to load only the built-ins)"
             ) from exc
-        pm.register(plugin, name=ep.name)
+        try:
+            pm.register(plugin, name=ep.name)
+        except pluggy.PluginValidationError as exc:
+            # A known hook with arguments its spec does not have: pluggy's last line says which.
+            why = str(exc).strip().splitlines()[-1]
+            raise UserError(
+                f"plugin {ep.name!r} from distribution {dist!r}: {why} "
+                f"(hooks and their arguments are listed in novelmap.hookspecs; "
+                f"set {DISABLE_AUTOLOAD_ENV}=1 to load only the built-ins)"
+            ) from None
         provided_by[ep.name] = dist
     try:
         pm.check_pending()
     except pluggy.PluginValidationError as exc:
         # A misspelt hook would otherwise be silently never called.
         name = pm.get_name(exc.plugin)
+        hooks = _unknown_hooks(pm, exc.plugin) or repr(str(exc))
         raise UserError(
-            f"plugin {name!r} from distribution {provided_by.get(name, '?')!r}: {exc} "
-            f"(hooks are listed in novelmap.hookspecs)"
+            f"plugin {name!r} from distribution {provided_by.get(name, '?')!r} implements "
+            f"an unknown hook {hooks} (hooks are listed in novelmap.hookspecs; "
+            f"set {DISABLE_AUTOLOAD_ENV}=1 to load only the built-ins)"
         ) from None
     return pm, provided_by
 
