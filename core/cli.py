@@ -110,6 +110,10 @@ def cmd_world(args: argparse.Namespace) -> int:
     registry = get_registry()
     cfg = load_config(args.config, args.overrides, registry)
     plan = preflight(cfg, registry)  # metadata only: nothing is painted or read whole
+    if args.cells:
+        from novelmap.serve.camera import check_target
+
+        check_target(args.cells)  # before the PNG is written
     info = plan.info
     maps = f"survey {_size(info.survey)} ({plan.grid.cols} x {plan.grid.rows} cells)"
     for kind, grid in (("calibration", plan.calibration_grid), ("test", plan.test_grid)):
@@ -127,6 +131,11 @@ def cmd_world(args: argparse.Namespace) -> int:
         world = plan.source.load()
         render_world_png(world, args.png, cell_size=cfg.missions.cell_size)
         print(f"wrote {args.png}")
+    if args.cells:
+        from novelmap.serve import Camera
+
+        n = Camera(args.config, args.overrides, registry).write(args.cells)
+        print(f"wrote the image and labels of {n} cells in {args.cells} (docs/serve.md)")
     return 0
 
 
@@ -214,6 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("world", help="describe a pipeline's world and render it to PNG")
     _add_config_args(p)
     p.add_argument("--png", help="write image, labels with legend and grid to this PNG")
+    p.add_argument(
+        "--cells",
+        metavar="DIR",
+        help="write each cell's image and labels as novelmap serve takes them "
+        "(DIR/images/R_C.npy, DIR/labels/R_C.npy) into this new or empty directory",
+    )
     p.set_defaults(func=cmd_world)
 
     p = sub.add_parser(

@@ -6,10 +6,14 @@ segmenter, the novelty estimator and the planners of a pipeline config, and
 runs the pipeline's own mission steps (``novelmap.pipeline.MissionLoop``,
 ``novelmap.flight.Flight``), so a replayed world flies what ``novelmap run``
 flies. Sessions persist in a state directory across restarts.
+
+Without a drone, :class:`Camera` (``novelmap.serve.camera``) plays the
+camera and the annotator from a config's world.
 """
 
 from __future__ import annotations
 
+from novelmap.serve.camera import Camera
 from novelmap.serve.server import default_state_dir, prepare, run_service
 
-__all__ = ["default_state_dir", "prepare", "run_service"]
+__all__ = ["Camera", "default_state_dir", "prepare", "run_service"]
