@@ -270,14 +270,14 @@ def test_the_figure_draws_the_ceiling_as_a_line_and_marks_the_references(matrix_
     assert [s.reference for s in series][:4] == ["ceiling", None, "random_pool", "random_walk"]
     fig = miou_figure(series)
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert labels[:4] == [
-        "ceiling (n=2)",
-        "arm=b (n=2)",
-        "arm=c [random pool] (n=2)",
-        "arm=d [random walk] (n=2)",
+    assert labels[:4] == [  # two runs each: min-max whiskers (test_report_few_seeds.py)
+        "ceiling (n=2, min–max)",
+        "arm=b (n=2, min–max)",
+        "arm=c [random pool] (n=2, min–max)",
+        "arm=d [random walk] (n=2, min–max)",
     ]
     right = fig.axes[1]
-    (line,) = [ln for ln in right.get_lines() if ln.get_label() == "ceiling (n=2)"]
+    (line,) = [ln for ln in right.get_lines() if ln.get_label() == "ceiling (n=2, min–max)"]
     assert list(line.get_ydata()) == pytest.approx([0.8, 0.8]) and line.get_linestyle() == "--"
     # The line does not stretch the labelled-images axis to the ceiling's 16 labels.
     assert right.get_xlim()[1] < 16

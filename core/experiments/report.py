@@ -6,7 +6,8 @@ from loading each run's world through the registry. Written into
 ``DIR/report/`` (or ``out``):
 
 * ``miou.png``: mIoU over missions and over labelled images, one line per
-  method with its 95 % confidence band over seeds (the paper's Fig. 4); a
+  method with its 95 % confidence band over seeds (min-max whiskers for a
+  method of two runs, ``MIN_RUNS_FOR_T``) (the paper's Fig. 4); a
   ceiling arm (every survey cell labelled, see ``novelmap.experiments.references``)
   is a dashed horizontal line at its mean final mIoU with its interval as a
   band, labelled "ceiling", and the random pool and random walk are curves
@@ -84,14 +85,38 @@ class Series:
     colour: Any
     #: The reference arm the method is (``novelmap.experiments.references``), or ``None``.
     reference: str | None = None
+    linestyle: Any = "-"
+    marker: str = "o"
+
+    @property
+    def whiskers(self) -> bool:
+        """Few runs (2 to ``MIN_RUNS_FOR_T - 1``): min-max whiskers, not a t band."""
+        return 1 < len(self.runs) < MIN_RUNS_FOR_T
 
 
 def method_colours(n: int) -> list[Any]:
-    """One distinct colour per method, the same in every figure of a report."""
+    """One colour per method, the same in every figure of a report: tab10's ten, in
+    turn (tab20's pale halves are hard to tell from their dark ones); past ten methods
+    :func:`method_styles` tells those that share a colour apart."""
     from matplotlib import colormaps
 
-    cmap = colormaps["tab10" if n <= 10 else "tab20"]
+    cmap = colormaps["tab10"]
     return [cmap(i % cmap.N) for i in range(n)]
+
+
+#: Line style and marker of each round of ten methods (a method's colour is tab10's i % 10).
+_STYLES = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1)), "v")]
+
+
+def method_styles(n: int) -> list[tuple[Any, str]]:
+    """``(linestyle, marker)`` per method: solid with circles for the first ten, then
+    another pair for each further ten, so no two of 50 methods look alike."""
+    return [_STYLES[(i // 10) % len(_STYLES)] for i in range(n)]
+
+
+#: Below this many runs, a method's spread is drawn as min-max whiskers: a Student-t
+#: interval of two runs is 12.7 standard errors wide and says little.
+MIN_RUNS_FOR_T = 3
 
 
 # -- loading --------------------------------------------------------------------------
@@ -223,20 +248,32 @@ def _curve(
     runs: Sequence[RunData], x_key: str | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Mean curve and its band over ``runs``: x (mission or mean labelled images), mean, low, high."""
-    from novelmap.experiments.summary import mean_interval
-
     missions = max(len(r.records) for r in runs)
     xs, mean, low, high = [], [], [], []
     for k in range(missions):
         recs = [r.records[k] for r in runs if len(r.records) > k]
-        miou = mean_interval([rec.get("miou") for rec in recs])
+        low_k, high_k, miou = _spread([rec.get("miou") for rec in recs], len(runs))
         if miou is None:
             continue
         xs.append(k + 1 if x_key is None else float(np.mean([rec[x_key] for rec in recs])))
         mean.append(miou.mean)
-        low.append(miou.low if miou.low is not None else miou.mean)
-        high.append(miou.high if miou.high is not None else miou.mean)
+        low.append(low_k)
+        high.append(high_k)
     return np.array(xs), np.array(mean), np.array(low), np.array(high)
+
+
+def _spread(values: Sequence[float | None], n_runs: int):
+    """``(low, high, interval)`` of ``values``: the t interval, or min and max when the
+    method has fewer than ``MIN_RUNS_FOR_T`` runs; the mean twice for one value."""
+    miou = mean_interval(values)
+    if miou is None:
+        return None, None, None
+    if n_runs < MIN_RUNS_FOR_T:
+        finite = [v for v in values if v is not None and math.isfinite(v)]
+        return min(finite), max(finite), miou
+    if miou.low is None:
+        return miou.mean, miou.mean, miou
+    return miou.low, miou.high, miou
 
 
 #: How the legend names a reference arm drawn as a curve.
@@ -244,7 +281,7 @@ _REFERENCE_NAMES = {RANDOM_POOL: "random pool", RANDOM_WALK: "random walk"}
 
 
 def _legend_label(s: Series, ceilings: int) -> str:
-    n = f"n={len(s.runs)}"
+    n = f"n={len(s.runs)}" + (", min–max" if s.whiskers else "")
     if s.reference == CEILING:
         return f"ceiling ({n})" if ceilings == 1 else f"ceiling: {s.label} ({n})"
     if s.reference in _REFERENCE_NAMES:
@@ -254,13 +291,13 @@ def _legend_label(s: Series, ceilings: int) -> str:
 
 def _plot_ceiling(axes, s: Series, label: str) -> None:
     """The ceiling as a dashed line at its mean final mIoU, its interval as a band."""
-    final = mean_interval([r.records[-1].get("miou") for r in s.runs])
+    low, high, final = _spread([r.records[-1].get("miou") for r in s.runs], len(s.runs))
     if final is None:
         return
     for ax in axes:
         ax.axhline(final.mean, color=s.colour, linestyle="--", linewidth=1.5, label=label)
-        if final.low is not None:
-            low, high = max(final.low, 0.0), min(final.high, 1.0)
+        if high > low:
+            low, high = max(low, 0.0), min(high, 1.0)
             ax.axhspan(low, high, color=s.colour, alpha=0.12, linewidth=0)
 
 
@@ -286,14 +323,26 @@ def miou_figure(series: Sequence[Series]):
             ax.plot(
                 x,
                 mean,
-                marker="o",
+                marker=s.marker,
                 markersize=4,
                 color=s.colour,
+                linestyle=s.linestyle,
                 label=_legend_label(s, ceilings),
             )
-            if len(s.runs) > 1:
-                # mIoU lives in [0, 1]; a t interval of few seeds reaches past it.
-                low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+            # mIoU lives in [0, 1]; a t interval of few seeds reaches past it.
+            low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+            if s.whiskers:
+                # Two runs: their range as whiskers, not a band of t's 12.7 standard errors.
+                ax.errorbar(
+                    x,
+                    mean,
+                    yerr=np.vstack([mean - low, high - mean]).clip(min=0.0),
+                    fmt="none",
+                    ecolor=s.colour,
+                    elinewidth=1.0,
+                    capsize=3,
+                )
+            elif len(s.runs) > 1:
                 ax.fill_between(x, low, high, color=s.colour, alpha=0.18, linewidth=0)
     axes[0].set_xlabel("mission")
     axes[0].xaxis.get_major_locator().set_params(integer=True)
@@ -484,10 +533,10 @@ def _series_of_matrix(
             )
         raise UserError(f"{directory}: no complete run to report on yet")
     summary = summarize_runs(directory, meta, runs, target)
-    colours = method_colours(len(methods))
+    colours, styles = method_colours(len(methods)), method_styles(len(methods))
     series = [
-        Series(m.label, m.runs, c, method_reference(m.runs))
-        for m, c in zip(methods, colours, strict=True)
+        Series(m.label, m.runs, c, method_reference(m.runs), linestyle, marker)
+        for m, c, (linestyle, marker) in zip(methods, colours, styles, strict=True)
     ]
     return series, meta, summary
 
@@ -585,7 +634,8 @@ def _page(
         f"![mIoU over missions and labelled images]({miou_png.relative_to(out)})",
         "",
         "Mean over each method's runs; the band is the 95 % Student-t confidence interval, cut to "
-        "[0, 1] (none for a single run). Right: against the mean number of labelled images after each mission. "
+        f"[0, 1] (none for a single run; a method of fewer than {MIN_RUNS_FOR_T} runs has "
+        "whiskers from its lowest to its highest run instead, marked min–max). Right: against the mean number of labelled images after each mission. "
         "A ceiling arm (trained on every survey cell) is the dashed line at its mean final mIoU, its "
         "band the interval; the random pool and random walk are marked in the legend.",
         "",
