@@ -66,8 +66,7 @@ Student-t confidence interval over a method's runs; one run has no interval):
 * **Classes forgotten**: from the records' per-class ``iou`` (a class whose IoU
   is null in a mission, absent from the map, is skipped there). A class of a
   run is forgotten at the first mission whose IoU is below 0.25 after an
-  earlier mission's reached 0.5 (``FORGOTTEN_IOU`` and ``LEARNT_IOU`` in
-  ``stability``), and counted once; per method, the runs with a forgotten
+  earlier mission's reached 0.5, and counted once; per method, the runs with a forgotten
   class and the (run, class) pairs forgotten. **Worst drop**: per run, the
   largest fall of a class's IoU below its best in the earlier missions (0:
   none fell). Records without per-class IoUs: n/a.
@@ -90,6 +89,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -347,7 +347,23 @@ def _short_keys(keys: Sequence[str]) -> dict[str, str]:
 
 
 def _text(value: Any) -> str:
-    return value if isinstance(value, str) else canonical(value)
+    """An axis value as the user wrote it, in a label: a string as is, a plugin section
+    as ``name(key=value, ...)`` (its params), a mapping as ``{key=value, ...}``, a list
+    as ``[a, b]``, YAML's ``true``/``false``/``null``."""
+    if isinstance(value, str):
+        return value
+    if value is None or isinstance(value, bool):
+        return {None: "null", True: "true", False: "false"}[value]
+    if isinstance(value, Mapping):
+        if isinstance(value.get("name"), str) and set(value) <= {"name", "params"}:
+            params = value.get("params") or {}
+            if isinstance(params, Mapping):
+                inner = ", ".join(f"{k}={_text(v)}" for k, v in params.items())
+                return f"{value['name']}({inner})" if inner else value["name"]
+        return "{" + ", ".join(f"{k}={_text(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_text(v) for v in value) + "]"
+    return canonical(value)
 
 
 def group_methods(runs: Sequence[RunData]) -> list[Method]:
@@ -363,6 +379,11 @@ def group_methods(runs: Sequence[RunData]) -> list[Method]:
                 ", ".join(f"{short[k]}={_text(assignment[k])}" for k in sorted(assignment))
                 or "base"
             )
+            if any(m.label == label for m in methods.values()):
+                # Two values that read alike (1 and "1"): their exact form tells them apart.
+                label = ", ".join(
+                    f"{short[k]}={canonical(assignment[k])}" for k in sorted(assignment)
+                )
             methods[key] = Method(label, assignment, [], [])
         if run.status == "complete":
             methods[key].runs.append(run)
@@ -948,7 +969,7 @@ def markdown_tables(summary: Summary) -> list[str]:
         "### Cells re-flown",
         "",
         "Distinct cells each mission flew that an earlier mission had annotated "
-        f"(`revisited_cells`; {NOT_AVAILABLE}: the records predate the field).",
+        f"({NOT_AVAILABLE}: runs recorded before novelmap counted them).",
         "",
     ]
     rows = []
@@ -1115,7 +1136,8 @@ def summary_markdown(summary: Summary) -> str:
     incomplete = [name for m in summary.methods for name in m.incomplete]
     pooled = ", ".join(summary.replicate_keys) or "nothing (one run per method)"
     lines += [
-        f"{n_complete} complete runs in {len(summary.methods)} methods; replicates pooled over "
+        f"{_count(n_complete, 'complete run')} in {_count(len(summary.methods), 'method')}; "
+        "replicates pooled over "
         f"{pooled}. Target mIoU {summary.target:g}.",
         "",
     ]
@@ -1139,11 +1161,17 @@ def summary_markdown(summary: Summary) -> str:
 
 
 def _definitions() -> list[str]:
+    """The module docstring's definitions as plain Markdown, for the people who read
+    summary.md: ``x`` is `x`, and references into the code (roles such as :meth:) go."""
     doc = (__doc__ or "").split("one run has no interval):", 1)[-1]
-    return [
-        line.removeprefix("  ") if not line.startswith("*") else line
-        for line in doc.strip().splitlines()
-    ]
+    doc = doc.split("\nDamaged runs (not part of the definitions above)", 1)[0]
+    return [plain_markdown(line.removeprefix("  ")) for line in doc.strip().splitlines()]
+
+
+def plain_markdown(text: str) -> str:
+    """reST inline markup as Markdown: ``code`` as `code`, :role:`target` as `target`."""
+    text = re.sub(r":(?:meth|func|class|mod|attr|data):`~?([^`]+)`", r"`\1`", text)
+    return text.replace("``", "`")
 
 
 def write_summary(summary: Summary) -> tuple[Path, Path]:
