@@ -35,7 +35,9 @@ def cmd_matrix(args: argparse.Namespace) -> int:
 
     matrix = load_matrix(args.config, output=args.out)
     # Every run's config is validated before anything runs: a typo fails in seconds.
-    runs = resolve_runs(matrix)
+    runs = resolve_runs(
+        matrix, warn=lambda line: print(f"novelmap: warning: {line}", file=sys.stderr, flush=True)
+    )
     if args.dry_run:
         for line in dry_run_lines(runs):
             print(line)

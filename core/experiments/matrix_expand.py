@@ -13,9 +13,13 @@ from __future__ import annotations
 import copy
 import itertools
 import re
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import yaml
 
 from novelmap.config import apply_overrides, load_config
 from novelmap.errors import UserError
@@ -127,15 +131,73 @@ def _label(assignment: dict[str, Any]) -> str:
     return run_name(assignment, "").removesuffix("__") or "the base config"
 
 
-def resolve_runs(matrix: Matrix, registry: Registry | None = None) -> list[RunSpec]:
+def _section(data: dict[str, Any], path: str) -> Any:
+    node: Any = data
+    for part in path.split("."):
+        if not isinstance(node, dict):
+            return None
+        node = node.get(part)
+    return node
+
+
+def renamed_plugins(
+    matrix: Matrix, assignments: list[dict[str, Any]], registry: Registry | None = None
+) -> list[str]:
+    """One line per plugin section whose ``name`` the runs change while its ``params``
+    stay the base's (and ``set``'s), given for the base's plugin; each with the fix.
+
+    The params then go to plugins they were not written for: refused as unknown
+    parameters, or, worse, taken by a plugin that has a parameter of that name.
+    """
+    base = apply_overrides(matrix.base, matrix.common)
+    try:
+        resolved = load_config(base, registry=registry).to_dict()
+    except UserError:
+        resolved = base  # the runs' validation says what is wrong with it
+    lines = []
+    for key in sorted({k for a in assignments for k in a if k.endswith(".name")}):
+        section = key.removesuffix(".name")
+        params = _section(base, f"{section}.params")
+        base_name = _section(resolved, key)
+        if not params or not isinstance(params, dict):
+            continue
+        names: list[Any] = []
+        for a in assignments:
+            own = any(k == section or k.startswith(f"{section}.params") for k in a)
+            if key in a and not own and a[key] != base_name and a[key] not in names:
+                names.append(a[key])
+        if not names:
+            continue
+        shown = yaml.safe_dump(params, default_flow_style=True, width=10_000).strip()
+        sections = [{"name": base_name, "params": params}] + [{"name": n} for n in names]
+        fix = yaml.safe_dump(sections, default_flow_style=True, width=10_000).strip()
+        lines.append(
+            f"{key} gives {', '.join(map(str, names))}, but {section}.params {shown} stays "
+            f"the base's, written for {base_name}: every run gets those params; give whole "
+            f"sections instead, each plugin with its own params: {section}: {fix}"
+        )
+    return lines
+
+
+def resolve_runs(
+    matrix: Matrix, registry: Registry | None = None, warn: Callable[[str], None] | None = None
+) -> list[RunSpec]:
     """Every run of the matrix with its config validated; all problems in one ``UserError``.
 
     A problem shared by many runs (a typo in ``base``) is reported once, with
-    the number of runs it affects.
+    the number of runs it affects. Before that, ``warn`` (default
+    ``warnings.warn``) is told once per plugin section whose ``name`` the runs
+    change while its ``params`` stay the base's (:func:`renamed_plugins`).
     """
     runs: list[RunSpec] = []
     problems: dict[str, list[str]] = {}
-    for assignment in expand(matrix):
+    assignments = expand(matrix)
+    for line in renamed_plugins(matrix, assignments, registry):
+        if warn is None:
+            warnings.warn(line, UserWarning, stacklevel=2)
+        else:
+            warn(line)
+    for assignment in assignments:
         try:
             # An include key that ``set`` also gives wins where the entry is merged.
             data = apply_overrides(matrix.base, {**matrix.common, **assignment})
