@@ -31,7 +31,7 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -39,6 +39,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from novelmap.errors import DamagedRunError, PluginError, UserError
 from novelmap.plugin_checks import one_line
+from novelmap.serve import live
 from novelmap.serve.codec import (
     Limits,
     decode_label_bundle,
@@ -324,9 +325,45 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
         return _error(500, f"internal error (a bug): {type(exc).__name__}: {exc}")
 
     # -- the service ------------------------------------------------------------------
-    @app.get("/")
-    def info() -> dict[str, Any]:
+    @app.get("/", response_model=None)
+    def info(request: Request) -> dict[str, Any] | HTMLResponse:
+        if "text/html" in request.headers.get("accept", ""):
+            return HTMLResponse(live.PAGE)  # a browser: the live mission page
         return service.info()
+
+    # -- the live mission page (novelmap.serve.live) -------------------------------------
+    survey: list[bytes] = []
+
+    @app.get("/live", response_class=HTMLResponse)
+    def live_page() -> str:
+        return live.PAGE
+
+    @app.get("/live/survey.png")
+    def live_survey() -> Response:
+        if not survey:
+            survey.append(live.survey_png(service))
+        return Response(survey[0], media_type="image/png")
+
+    @app.get("/live/events")
+    async def live_events(request: Request, session: str | None = None) -> StreamingResponse:
+        if session is not None:
+            service.session(session)  # 404 for an unknown one, before the stream starts
+
+        def stopping() -> bool:
+            should_exit = getattr(app.state, "should_exit", None)
+            return bool(should_exit is not None and should_exit())
+
+        stream = live.events(service, session, stopping, request.is_disconnected, run_in_threadpool)
+        headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+        return StreamingResponse(stream, media_type="text/event-stream", headers=headers)
+
+    @app.get("/live/sessions/{sid}/prediction.png")
+    async def live_prediction(sid: str) -> Response:
+        session = service.session(sid)
+        image = await run_in_threadpool(live.prediction_png, service, session)
+        if image is None:
+            raise ApiError(404, f"session {sid}: no prediction yet (no model, or no image since)")
+        return Response(image, media_type="image/png")
 
     @app.get("/health")
     def health() -> dict[str, Any]:

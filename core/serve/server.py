@@ -228,15 +228,17 @@ def run_service(
                     file=sys.stderr,
                 )
 
+        app = create_app(service, on_startup=started)
         server = uvicorn.Server(
             uvicorn.Config(
-                create_app(service, on_startup=started),
+                app,
                 # uvicorn's own lines ("Started server process", ...) only when debugging.
                 log_level="debug" if log_level == "debug" else "warning",
                 access_log=False,
                 lifespan="on",
             )
         )
+        app.state.should_exit = lambda: server.should_exit  # live pages' streams end then
         main = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGTERM, _stop) if main else None
         try:
