@@ -83,9 +83,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     from novelmap.experiments.report import write_report
 
     report = write_report(
-        args.dir, mission=args.mission, out=args.out, target=args.target, warn=warn_left_out
+        args.dir,
+        mission=args.mission,
+        out=args.out,
+        target=args.target,
+        warn=warn_left_out,
+        html=args.html,
     )
     print(f"wrote {report}")
+    if args.html:
+        print(f"wrote {report.with_name('report.html')}")
     return 0
 
 
@@ -200,6 +207,11 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--out", default=None, metavar="DIR", help="where to write (default: DIR/report)"
+    )
+    p.add_argument(
+        "--html",
+        action="store_true",
+        help="also write report.html: the page as one self-contained file, figures embedded",
     )
     _add_target(p)
     p.set_defaults(func=cmd_report)

@@ -19,7 +19,9 @@ from loading each run's world through the registry. Written into
 * ``novel_cell_mission<N>.png``: per method, the most novel cell the drone
   visited in mission N as the planner saw it, with the heatmap's mean gradient
   as an arrow (the paper's Figs. 1 and 3);
-* ``report.md``, which ties them together with the summary tables.
+* ``report.md``, which ties them together with the summary tables, and with
+  ``html`` (``--html``) ``report.html``, the same page as one self-contained
+  file (figures embedded, no other file or network needed).
 
 The report writes only into its output directory and never changes a file of
 a run. For a matrix, a damaged run (one that does not read back, see
@@ -561,8 +563,11 @@ def write_report(
     target: float = 0.5,
     registry: Registry | None = None,
     warn: Warn | None = None,
+    html: bool = False,
 ) -> Path:
-    """Draw every figure and write ``report.md``; returns its path.
+    """Draw every figure and write ``report.md``; returns its path. With ``html``,
+    ``report.html`` too: the same page in one self-contained file
+    (``novelmap.experiments.report_html``).
 
     Everything is read and checked before the output directory is made, so a
     report that fails on its input writes nothing. ``warn`` is told each
@@ -607,6 +612,11 @@ def write_report(
     page = _page(directory, out, series, mission, figures, summary, meta.get("description") or "")
     report = out / "report.md"
     write_text(report, page)
+    if html:
+        from novelmap.experiments.report_html import markdown_to_html
+
+        title = f"Report on {directory}"
+        write_text(out / "report.html", markdown_to_html(page, out, title))
     return report
 
 
