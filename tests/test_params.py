@@ -172,7 +172,7 @@ def test_module_clone_takes_any_get_params_object():
 def test_fcn_built_in_python_is_validated():
     with pytest.raises(UserError) as err:
         FCNSegmenter(width=0)
-    assert str(err.value) == "FCNSegmenter.width: expected an integer > 0 and <= 1.0, got 0"
+    assert str(err.value) == "FCNSegmenter.width: expected a number > 0 and <= 1.0, got 0"
     with pytest.raises(UserError) as err:
         FCNSegmenter(widht=0.25)
     assert str(err.value) == "FCNSegmenter.widht: unknown parameter; did you mean 'width'?"
