@@ -21,15 +21,17 @@ moment it does, and nothing beyond the limit is ever held.
 from __future__ import annotations
 
 import contextlib
+import logging
 import re
 import sys
+import time
 import traceback
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -37,6 +39,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from novelmap.errors import DamagedRunError, PluginError, UserError
 from novelmap.plugin_checks import one_line
+from novelmap.serve import live
 from novelmap.serve.codec import (
     Limits,
     decode_label_bundle,
@@ -84,7 +87,51 @@ def _validation_line(exc: RequestValidationError) -> str:
     first = errors[0]
     loc = ".".join(str(p) for p in first.get("loc", ()) if p != "body") or "body"
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    if loc == "body" and first.get("type") in ("model_attributes_type", "dict_type"):
+        return f"the body: expected a JSON object, got {type(first.get('input')).__name__}"
     return f"{loc}: {first.get('msg', 'invalid')}{more}"
+
+
+#: The service's log (``novelmap serve --log-level``): access lines at INFO, one per request.
+log = logging.getLogger("novelmap.serve")
+
+
+class AccessLog:
+    """ASGI middleware, outermost: one INFO line per request once it is answered,
+    ``METHOD PATH STATUS MS ms`` (the path without its query), 413s and 500s included."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not log.isEnabledFor(logging.INFO):
+            await self.app(scope, receive, send)
+            return
+        start, status = time.perf_counter(), 0
+
+        async def logged(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, logged)
+        finally:
+            ms = (time.perf_counter() - start) * 1000
+            path = scope["path"][:200].encode("unicode_escape").decode("ascii")
+            log.info("%s %s %s %.1f ms", scope["method"], path, status or "-", ms)
+
+
+def _json_error(exc: RequestValidationError) -> str | None:
+    """What is wrong with a JSON body that does not decode (a 400), else ``None``."""
+    for error in exc.errors():
+        if error.get("type") == "json_invalid":
+            loc = error.get("loc", ())
+            why = (error.get("ctx") or {}).get("error") or "JSON decode error"
+            at = f" at offset {loc[1]}" if len(loc) > 1 and isinstance(loc[1], int) else ""
+            return f"the body is not valid JSON: {why[0].lower()}{why[1:]}{at}"
+    return None
 
 
 class BodyTooLarge(Exception):
@@ -172,6 +219,11 @@ class BodyLimit:
             chunks.append(chunk)
             more = message.get("more_body", False)
         whole: Message | None = {"type": "http.request", "body": b"".join(chunks)}
+        if whole["body"]:
+            # A JSON route's body is JSON whatever its Content-Type says (curl -d sends
+            # form-encoded): FastAPI parses only application/json, so say that.
+            headers = [(k, v) for k, v in scope["headers"] if k != b"content-type"]
+            scope = {**scope, "headers": [*headers, (b"content-type", b"application/json")]}
 
         async def replay() -> Message:
             nonlocal whole
@@ -228,6 +280,7 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
     )
     app.state.service = service
     app.add_middleware(BodyLimit, limits=service.limits)
+    app.add_middleware(AccessLog)  # added last: the outermost, it sees every answer
     grid = service.grid
     label_shapes = labels_expected(
         grid.cell_size, grid.margin, grid.rows * grid.cols, service.limits.decoded
@@ -248,6 +301,9 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        undecodable = _json_error(exc)
+        if undecodable is not None:
+            return _error(400, f"{request.method} {request.url.path[:120]}: {undecodable}")
         return _error(422, _validation_line(exc))
 
     @app.exception_handler(DamagedRunError)
@@ -269,9 +325,45 @@ def create_app(service: Service, on_startup: Callable[[], None] | None = None) -
         return _error(500, f"internal error (a bug): {type(exc).__name__}: {exc}")
 
     # -- the service ------------------------------------------------------------------
-    @app.get("/")
-    def info() -> dict[str, Any]:
+    @app.get("/", response_model=None)
+    def info(request: Request) -> dict[str, Any] | HTMLResponse:
+        if "text/html" in request.headers.get("accept", ""):
+            return HTMLResponse(live.PAGE)  # a browser: the live mission page
         return service.info()
+
+    # -- the live mission page (novelmap.serve.live) -------------------------------------
+    survey: list[bytes] = []
+
+    @app.get("/live", response_class=HTMLResponse)
+    def live_page() -> str:
+        return live.PAGE
+
+    @app.get("/live/survey.png")
+    def live_survey() -> Response:
+        if not survey:
+            survey.append(live.survey_png(service))
+        return Response(survey[0], media_type="image/png")
+
+    @app.get("/live/events")
+    async def live_events(request: Request, session: str | None = None) -> StreamingResponse:
+        if session is not None:
+            service.session(session)  # 404 for an unknown one, before the stream starts
+
+        def stopping() -> bool:
+            should_exit = getattr(app.state, "should_exit", None)
+            return bool(should_exit is not None and should_exit())
+
+        stream = live.events(service, session, stopping, request.is_disconnected, run_in_threadpool)
+        headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+        return StreamingResponse(stream, media_type="text/event-stream", headers=headers)
+
+    @app.get("/live/sessions/{sid}/prediction.png")
+    async def live_prediction(sid: str) -> Response:
+        session = service.session(sid)
+        image = await run_in_threadpool(live.prediction_png, service, session)
+        if image is None:
+            raise ApiError(404, f"session {sid}: no prediction yet (no model, or no image since)")
+        return Response(image, media_type="image/png")
 
     @app.get("/health")
     def health() -> dict[str, Any]:
