@@ -75,6 +75,31 @@ def test_twelve_methods_look_different_and_the_legend_fits_the_figure():
     assert page.x0 <= box.x0 and box.x1 <= page.x1 and page.y0 <= box.y0 and box.y1 <= page.y1
     for ax in fig.axes:  # outside the axes: it covers no curve
         assert not box.overlaps(ax.get_window_extent(renderer))
+        # ... and the axes keep the height their labels need: nothing is cut.
+        label = ax.yaxis.label.get_window_extent(renderer)
+        assert page.y0 <= label.y0 and label.y1 <= page.y1, ax.get_ylabel()
+
+
+def test_a_long_legend_of_long_labels_grows_the_figure_and_cuts_no_axis_label():
+    # Labels as a matrix of every rule on two planners writes them: one column of 16 rows.
+    series = [
+        Series(
+            f"acquisition=rule_{i}, candidates=flown, planner=random_walk [random walk]",
+            [_run([0.2, 0.5]), _run([0.3, 0.6])],
+            c,
+            None,
+            ls,
+            mk,
+        )
+        for i, (c, (ls, mk)) in enumerate(zip(method_colours(16), method_styles(16), strict=True))
+    ]
+    fig = miou_figure(series)
+    fig.canvas.draw()
+    renderer, page = fig.canvas.get_renderer(), fig.bbox
+    for ax in fig.axes:
+        label = ax.yaxis.label.get_window_extent(renderer)
+        assert page.y0 <= label.y0 and label.y1 <= page.y1, ax.get_ylabel()
+        assert ax.get_window_extent(renderer).height > label.height
 
 
 def test_plugin_sections_read_as_written_in_labels():

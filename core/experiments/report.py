@@ -356,15 +356,28 @@ def miou_figure(series: Sequence[Series]):
     axes[1].set_title("mIoU against annotation effort")
     handles, labels = axes[0].get_legend_handles_labels()
     many = len(labels) > 9  # e.g. every acquisition rule on two planners, and the references
+    font_pt = 8.0 if many else 10.0
+    ncol = _legend_columns(labels, fig.get_figwidth(), font_pt, 4 if many else 3)
     fig.legend(
         handles,
         labels,
         loc="outside lower center",
-        ncol=_legend_columns(labels, fig.get_figwidth(), 8.0 if many else 10.0, 4 if many else 3),
+        ncol=ncol,
         frameon=False,
         fontsize="small" if many else None,
     )
+    # The legend takes its rows from the axes' height: grow the figure by them instead,
+    # so that long axis labels are not cut (about 1.4 lines of the font per row).
+    rows = -(-len(labels) // ncol)
+    fig.set_figheight(fig.get_figheight() + rows * 1.4 * font_pt / 72)
     return fig
+
+
+def _wrapped(label: str, width: int = 48) -> str:
+    """A method's label in lines that fit a map panel's title (at its commas)."""
+    import textwrap
+
+    return "\n".join(textwrap.wrap(label, width, break_long_words=False, break_on_hyphens=False))
 
 
 def _legend_columns(labels: Sequence[str], width_in: float, font_pt: float, most: int) -> int:
@@ -394,7 +407,9 @@ def plot_mission_maps(series: Sequence[Series], mission: int, worlds: _Worlds, p
         _show(row[0], rgb_image(_grid_area(world.survey.image, grid, 0.0)), grid)
         _shade_cells(row[0], earlier)
         plot_path(row[0], flown, grid.shape)
-        row[0].set_title(f"{s.label}\nmission {n}: path (earlier labels shaded)", fontsize=9)
+        row[0].set_title(
+            f"{_wrapped(s.label)}\nmission {n}: path (earlier labels shaded)", fontsize=9
+        )
         if "prediction" in maps:
             pred = label_image(
                 maps["prediction"], world.class_names, world.ignore_index, world.class_colours
@@ -468,7 +483,7 @@ def plot_novel_cells(
         heat = cell_heatmap(field, grid.shape, Cell(*cell)).astype(np.float64)
         d_row, d_col = heatmap_gradient(heat)
         row[0].imshow(rgb_image(grid.cell_image(world.survey, cell)), interpolation="nearest")
-        row[0].set_title(f"{s.label}\nmission {n}, cell {cell}: image", fontsize=9)
+        row[0].set_title(f"{_wrapped(s.label)}\nmission {n}, cell {cell}: image", fontsize=9)
         labels = grid.cell_labels(world.survey, cell, world.ignore_index)
         row[1].imshow(
             label_image(labels, world.class_names, world.ignore_index, world.class_colours),
