@@ -10,7 +10,7 @@ TORCH_SPEC ?= torch==2.13.0
 EXTRAS     ?= dev,ray
 BIN        := $(VENV)/bin
 
-.PHONY: setup demo test lint format bench clean
+.PHONY: setup demo test test-slow lint format bench clean
 
 setup: $(VENV)/.installed
 
@@ -23,11 +23,17 @@ $(VENV)/.installed: pyproject.toml Makefile
 demo: setup
 	$(BIN)/novelmap run examples/pipelines/default.yaml
 
-# The numerical tests run a second time on torch's portable kernels
-# (ATEN_CPU_CAPABILITY=default), standing in for another CPU.
+# Every test but the end-to-end ones marked `slow`; then the numerical tests a
+# second time on torch's portable kernels (ATEN_CPU_CAPABILITY=default),
+# standing in for another CPU.
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not slow"
 	ATEN_CPU_CAPABILITY=default $(BIN)/python -m pytest -q -m "numerical and not slow" -p no:cacheprovider
+
+# The end-to-end tests marked `slow` (kills and resumes, real Ray, the served
+# replay, installed example packages): CI runs them after `make test`.
+test-slow: setup
+	$(BIN)/python -m pytest -q -m slow
 
 lint: setup
 	$(BIN)/ruff check .
