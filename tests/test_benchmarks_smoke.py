@@ -132,6 +132,7 @@ def variants_report(tmp_path_factory) -> dict:
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_mission_segmenter_variants_report_pretraining_and_ratios_to_default(variants_report):
     default, frozen = variants_report["benchmarks"]["mission"]
     assert "error" not in default and "error" not in frozen, (default, frozen)

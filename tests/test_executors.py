@@ -195,6 +195,7 @@ def test_the_built_in_executors_are_registered_through_the_hook():
     assert isinstance(specs["local"].build(workers=3), LocalExecutor)
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_ray_gives_the_local_executors_results(tmp_path):
     ray = pytest.importorskip("ray")
@@ -337,6 +338,7 @@ def test_pool_workers_wait_passively_unless_told_otherwise(tmp_path, monkeypatch
     assert worker_env() == {"OMP_WAIT_POLICY": "ACTIVE"}
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_ray_runs_at_most_workers_tasks_at_once_with_a_passive_wait_policy(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")

@@ -178,6 +178,7 @@ def end_label_retrain(client, sid, site, n) -> tuple[dict, dict]:
     return ended, status
 
 
+@pytest.mark.slow
 def test_a_drone_replaying_the_world_flies_what_novelmap_run_flies(site, server):
     records, paths = site["records"], site["paths"]
     with server.client() as client:

@@ -549,6 +549,7 @@ def _run_capped(image: Path, labels: Path, mode: str) -> str:
     return out.stdout.strip()
 
 
+@pytest.mark.slow
 def test_a_survey_larger_than_the_memory_cap(tmp_path):
     image, labels = _write_big_survey(tmp_path)
     assert image.stat().st_size < 64 << 20
