@@ -23,17 +23,28 @@ $(VENV)/.installed: pyproject.toml Makefile
 demo: setup
 	$(BIN)/novelmap run examples/pipelines/default.yaml
 
+# The first pass runs in TEST_WORKERS processes (pytest-xdist), each test
+# module whole in one of them, so that a module's shared fixtures are built
+# once; `make test TEST_WORKERS=0` runs it in one process. The second pass is
+# too short for a second process to pay for its start-up. Bytecode is written
+# even where the environment says not to (PYTHONDONTWRITEBYTECODE): pytest then
+# rewrites the test modules' asserts once, not again in every process and
+# pass, and the command lines that the tests start compile novelmap once.
+TEST_WORKERS ?= 2
+PYTEST     := PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest
+
 # Every test but the end-to-end ones marked `slow`; then the numerical tests a
 # second time on torch's portable kernels (ATEN_CPU_CAPABILITY=default),
-# standing in for another CPU.
+# standing in for another CPU (--numerical-only: only their modules are collected).
 test: setup
-	$(BIN)/python -m pytest -q -m "not slow"
-	ATEN_CPU_CAPABILITY=default $(BIN)/python -m pytest -q -m "numerical and not slow" -p no:cacheprovider
+	$(PYTEST) -q -m "not slow" -n $(TEST_WORKERS) --dist loadfile
+	ATEN_CPU_CAPABILITY=default $(PYTEST) -q -m "numerical and not slow" --numerical-only -p no:cacheprovider
 
 # The end-to-end tests marked `slow` (kills and resumes, real Ray, the served
-# replay, installed example packages): CI runs them after `make test`.
+# replay, the installed example packages), one at a time: CI runs them after
+# `make test`.
 test-slow: setup
-	$(BIN)/python -m pytest -q -m slow
+	$(PYTEST) -q -m slow
 
 lint: setup
 	$(BIN)/ruff check .

@@ -28,6 +28,25 @@ NUMERICAL_MODULES = frozenset(
 )
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--numerical-only",
+        action="store_true",
+        help="collect only the modules of NUMERICAL_MODULES (make test's second pass)",
+    )
+
+
+def pytest_ignore_collect(collection_path, config):
+    if (
+        config.getoption("numerical_only")
+        and collection_path.suffix == ".py"
+        and collection_path.name.startswith("test_")
+        and collection_path.stem not in NUMERICAL_MODULES
+    ):
+        return True
+    return None
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.stem in NUMERICAL_MODULES:
