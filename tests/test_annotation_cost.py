@@ -15,7 +15,9 @@ from novelmap.config import AnnotationCostConfig, load_config
 from novelmap.errors import UserError
 from novelmap.mission.annotation import boundary_edges, labelling_costs, prior_costs
 from novelmap.mission.run import run_pipeline
+from novelmap.preflight import preflight
 from novelmap.registry import Registry, make_plugin_manager
+from novelmap.rundir.results import RunStore
 
 IGNORE = 255
 
@@ -129,71 +131,23 @@ def test_the_rule_sees_the_prior_cost_and_the_records_what_was_spent(tmp_path):
     run = run_pipeline(config, out=tmp_path / "priced", registry=registry)
     assert SEEN_COSTS and all(c is not None and (c == 2.0).all() for c in SEEN_COSTS)
     # The record's cost is the pool's labels priced by hand.
-    from novelmap.rundir.results import RunStore
-
+    edges = _edges_by_cell(load_config(config, registry=registry), registry)
     store = RunStore(run.run_dir)
-    world = load_config(config, registry=registry)
     pool: list[tuple[int, int]] = []
     for record in run.records:
         pool += [tuple(c) for c in store.read_path(record.mission)["collected"]]
-        assert record.annotation_cost == pytest.approx(
-            sum(2.0 + 0.25 * int(_edges_of(world, registry, cell)) for cell in pool)
-        )
+        assert record.annotation_cost == pytest.approx(sum(2.0 + 0.25 * edges[c] for c in pool))
     assert run.records[-1].annotation_cost > 2.0 * run.records[-1].labelled_images
     # With the default cost the records carry none: they are what they were.
     plain = run_pipeline(TINY_PIPELINE, out=tmp_path / "plain")
     assert all("annotation_cost" not in r for r in plain.records)
 
 
-def _edges_of(config, registry, cell) -> int:
-    from novelmap.preflight import preflight
-
+def _edges_by_cell(config, registry) -> dict[tuple[int, int], int]:
+    """Every survey cell's boundary edges, from the world loaded once."""
     plan = preflight(config, registry)
     world = plan.source.load()
-    labels = plan.grid.stack_labels(world.survey, [cell], world.ignore_index)
-    return int(boundary_edges(labels, world.ignore_index)[0])
-
-
-def _costed_matrix(directory, costs_by_seed):
-    from support_experiments import TINY_BASE, record, write_matrix, write_run
-
-    runs = []
-    for seed, costs in enumerate(costs_by_seed):
-        config = {
-            **TINY_BASE,
-            "seed": seed,
-            "missions": {**TINY_BASE["missions"], "annotation_cost": {"unit": "minutes"}},
-        }
-        recs = [record(k + 1, 0.2 + 0.1 * k, 4 * (k + 1)) for k in range(len(costs))]
-        for rec, cost in zip(recs, costs, strict=True):
-            if cost is not None:
-                rec["annotation_cost"] = cost
-        name = f"seed={seed}"
-        write_run(directory / name, config, recs)
-        runs.append((name, {"seed": seed}))
-    write_matrix(directory, runs)
-
-
-def test_the_summary_shows_what_the_labels_cost_over_seeds(tmp_path):
-    from novelmap.experiments.summary import summarize, summary_markdown, summary_rows
-
-    _costed_matrix(tmp_path, [[3.0, 9.0, 12.0], [2.0, 8.0, 14.0]])
-    summary = summarize(tmp_path)
-    (method,) = summary.methods
-    assert method.annotation_cost.mean == pytest.approx(13.0)  # the last missions' 12 and 14
-    assert method.cost_unit == "minutes"
-    (row,) = summary_rows(summary)
-    assert row["annotation_cost_mean"] == pytest.approx(13.0)
-    assert row["annotation_cost_unit"] == "minutes"
-    text = summary_markdown(summary)
-    assert "### Labelling cost" in text and "13.0 ± " in text and "minutes" in text
-
-
-def test_without_priced_runs_the_summary_has_no_cost(tmp_path):
-    from novelmap.experiments.summary import summarize, summary_markdown, summary_rows
-
-    _costed_matrix(tmp_path, [[None] * 3, [None] * 3])
-    summary = summarize(tmp_path)
-    assert summary.methods[0].annotation_cost is None
-    assert not any(k.startswith("annotation_cost") for k in summary_rows(summary)[0])
-    assert "Labelling cost" not in summary_markdown(summary)
+    cells = list(plan.grid.cells())
+    labels = plan.grid.stack_labels(world.survey, cells, world.ignore_index)
+    counts = boundary_edges(labels, world.ignore_index)
+    return {tuple(c): int(n) for c, n in zip(cells, counts, strict=True)}

@@ -99,3 +99,34 @@ def test_the_camera_and_world_cells_write_what_the_service_takes(config, tmp_pat
         f"novelmap: error: --cells {cells}: not empty; give a new or empty directory"
     ]
     assert not (tmp_path / "w.png").exists()
+
+
+@pytest.mark.parametrize("exists", [False, True])
+def test_an_interrupted_cells_write_leaves_the_directory_as_it_was(
+    config, tmp_path, monkeypatch, exists
+):
+    camera = Camera(str(config))
+    cells = tmp_path / "cells"
+    if exists:
+        cells.mkdir()  # an empty directory the user made is taken, and kept if it fails
+    real, calls = Camera.labels, []
+
+    def failing(self, cell):
+        calls.append(cell)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return real(self, cell)
+
+    monkeypatch.setattr(Camera, "labels", failing)
+    with pytest.raises(KeyboardInterrupt):
+        camera.write(cells)
+    assert len(calls) == 5
+    assert cells.is_dir() == exists and (not exists or not any(cells.iterdir()))
+    assert [p.name for p in tmp_path.iterdir()] == (["cells"] if exists else [])
+    monkeypatch.setattr(Camera, "labels", real)
+    assert camera.write(cells) == 16
+    assert (cells / "world.json").is_file() and len(list((cells / "labels").iterdir())) == 16
+    if not exists:  # the folder it made has the usual mode, not mkdtemp's private 0700
+        from novelmap.rundir.dirlock import current_umask
+
+        assert cells.stat().st_mode & 0o777 == 0o777 & ~current_umask()

@@ -52,8 +52,8 @@ def mission_record(
     labels = pool.labels[pool.labels != world.ignore_index]
     class_pixels = np.bincount(labels.ravel().astype(np.int64), minlength=world.n_classes)
     cost = parts.config.missions.annotation_cost
-    spent = None  # uniform: the count of labels says it
-    if not (cost.uniform and cost.per_cell == 1.0):
+    spent = None  # the default cost: the count of labels says it, and records stay as they were
+    if cost != type(cost)():
         spent = float(labelling_costs(pool.labels, world.ignore_index, cost).sum())
     return MissionRecord(
         mission=plan.spec.mission,

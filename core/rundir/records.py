@@ -44,8 +44,7 @@ class MissionRecord(Mapping[str, Any]):
     #: Where alpha and beta came from, in words.
     calibration: str | None = None
     #: What labelling the pool after this mission cost, in ``missions.annotation_cost``'s
-    #: unit; left out where every cell costs the same (then it is ``labelled_images``
-    #: times ``per_cell``).
+    #: unit; left out with the default cost (1 per cell: then it is ``labelled_images``).
     annotation_cost: float | None = None
     #: Seconds per phase: fly, train, refit, evaluate.
     seconds: dict[str, float] = field(default_factory=dict)

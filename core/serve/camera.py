@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,7 @@ import numpy as np
 
 from novelmap.errors import UserError
 from novelmap.interfaces import Cell
+from novelmap.rundir.dirlock import current_umask
 
 __all__ = ["Camera"]
 
@@ -112,11 +115,26 @@ class Camera:
         (grid, image shape, classes), into ``directory``, which must be new or empty.
 
         Returns how many cells were written. A directory that holds anything is
-        refused (``UserError``) before anything is written.
+        refused (``UserError``) before anything is written. The files are written
+        into a hidden folder beside it, renamed into place once all are there, so
+        an interrupted write leaves ``directory`` as it was.
         """
         root = check_target(directory)
+        root.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(
+            tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".partial", dir=root.parent)
+        )
+        try:
+            n = self._write_into(staging)
+            os.replace(staging, root)  # onto an empty directory too
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        return n
+
+    def _write_into(self, root: Path) -> int:
         for sub in ("images", "labels"):
-            (root / sub).mkdir(parents=True, exist_ok=True)
+            (root / sub).mkdir()
         n = 0
         for cell in self.cells():
             name = f"{cell.row}_{cell.col}.npy"
@@ -132,7 +150,6 @@ class Camera:
             "ignore_index": self.ignore_index,
             "files": "images/ROW_COL.npy (float32, bands last), labels/ROW_COL.npy (class ids)",
         }
-        tmp = root / "world.json.tmp"
-        tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, root / "world.json")
+        (root / "world.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        os.chmod(root, 0o777 & ~current_umask())  # mkdtemp made it private
         return n

@@ -18,6 +18,7 @@ the service's JSON otherwise) and ``/live`` (always HTML), ``/live/survey.png``,
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import time
 from collections.abc import AsyncIterator, Callable
@@ -76,6 +77,15 @@ def _latest(session: Session) -> tuple[dict[str, Any] | None, dict[str, Any] | N
     return m, (answered or {}).get("answer")
 
 
+@functools.lru_cache(maxsize=64)
+def _heatmap(store: Any, sid: str, mission: int, step: int) -> list:
+    """A step's stored heatmap as the page draws it. A step's file is written once
+    and never changes, so each stream's polls (ten a second, under the session's
+    lock) read it from disk once."""
+    array = store.read_array(sid, Session._heat_name(mission, step))
+    return np.round(np.asarray(array, np.float64), 4).tolist()
+
+
 def state(session: Session) -> dict[str, Any]:
     """What the page draws of ``session`` now (JSON)."""
     with session.lock:
@@ -83,10 +93,7 @@ def state(session: Session) -> dict[str, Any]:
         m, answer = _latest(session)
         heat = None
         if m is not None and m["steps"] and m["scored"]:
-            array = session.store.read_array(
-                session.sid, session._heat_name(m["mission"], m["steps"] - 1)
-            )
-            heat = np.round(np.asarray(array, np.float64), 4).tolist()
+            heat = _heatmap(session.store, session.sid, m["mission"], m["steps"] - 1)
         retrain = dict(data["retrain"])
         model = data["model"]
         flying = m is not None and m["state"] == "flying"
