@@ -42,9 +42,14 @@ test: setup
 
 # The end-to-end tests marked `slow` (kills and resumes, real Ray, the served
 # replay, the installed example packages), one at a time: CI runs them after
-# `make test`.
+# `make test`. Each test that starts Ray runs in a process of its own: Ray
+# started and shut down twice in one process can crash it at exit
+# (ray-project/ray#31145), which a user's `novelmap matrix` never does.
 test-slow: setup
-	$(PYTEST) -q -m slow
+	$(PYTEST) -q -m "slow and not ray"
+	for test in $$($(PYTEST) -q --collect-only -m "slow and ray" -p no:cacheprovider | grep '::'); do \
+	    $(PYTEST) -q -p no:cacheprovider "$$test" || exit 1; \
+	done
 
 lint: setup
 	$(BIN)/ruff check .
