@@ -34,6 +34,7 @@ from pydantic import (
     PrivateAttr,
     ValidationInfo,
     field_validator,
+    model_validator,
 )
 
 from novelmap.errors import UserError
@@ -265,6 +266,36 @@ class OutputConfig(_Strict):
         return value
 
 
+class EmbeddingConfig(_Strict):
+    """What novelty estimators and acquisition rules embed cells with (``embed``).
+
+    ``segmenter``: the segmenter itself, retrained every mission, so its
+    embeddings move with its training. ``frozen``: a second instance of the
+    segmenter plugin, built with the segmenter's params overridden by
+    ``params``, pretrained where those params ask, fitted once on the first
+    labelled pool and never again (``novelmap.mission.embedder``); prediction,
+    probabilities and Monte-Carlo passes still come from the segmenter.
+    """
+
+    source: Literal["segmenter", "frozen"] = Field(
+        "segmenter",
+        description="segmenter: embed with the segmenter being trained; frozen: with a copy "
+        "fitted once on the first labelled pool, then kept",
+    )
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="with source frozen: the segmenter plugin's params for the copy, over the "
+        "segmenter's own (e.g. freeze: encoder keeps the fcn's encoder at its initial or "
+        "pretrained weights)",
+    )
+
+    @model_validator(mode="after")
+    def _params_need_frozen(self) -> EmbeddingConfig:
+        if self.params and self.source != "frozen":
+            raise ValueError("params given, but source is segmenter; they are used with frozen")
+        return self
+
+
 class PipelineConfig(_Strict):
     world: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["world"]))
     segmenter: PluginRef = Field(
@@ -276,6 +307,7 @@ class PipelineConfig(_Strict):
         default_factory=lambda: PluginRef(name=DEFAULT_PLUGINS["acquisition"])
     )
     missions: MissionsConfig = Field(default_factory=MissionsConfig)
+    embedding: EmbeddingConfig = Field(default_factory=EmbeddingConfig)
     evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
     seed: int = Field(
@@ -436,6 +468,8 @@ def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
             continue
         ref.params = params.model_dump(mode="json")
         ref._set_params = params.model_dump(mode="json", exclude_defaults=True)
+    if config.embedding.source == "frozen" and not errors:
+        errors.extend(_embedding_param_errors(config, registry))
     try:
         registry.get(
             "planner", cut(config.missions.bootstrap_planner), where="missions.bootstrap_planner"
@@ -445,3 +479,19 @@ def validate_config(data: dict[str, Any], registry: Registry) -> PipelineConfig:
     if errors:
         raise UserError(*errors)
     return config
+
+
+def _embedding_param_errors(config: PipelineConfig, registry: Registry) -> list[str]:
+    """``embedding.params`` over the segmenter's, checked against the segmenter plugin's
+    params; the merged params are kept in ``embedding.params``."""
+    spec = registry.get("segmenter", config.segmenter.name)
+    merged = {**config.segmenter.params, **config.embedding.params}
+    try:
+        params = validate_model(spec.params, merged, prefix=("embedding", "params"))
+    except UserError as exc:
+        return list(exc.lines)
+    own = params.model_dump(mode="json")
+    # Only what differs from the segmenter's own params is kept: the hash then
+    # changes with what the copy does differently, not with the segmenter's defaults.
+    config.embedding.params = {k: v for k, v in own.items() if config.segmenter.params.get(k) != v}
+    return []

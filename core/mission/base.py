@@ -48,8 +48,12 @@ class Components:
     """The run's world, grids and plugin objects, built once (``mission.build``).
 
     ``labels`` maps each plugin object to its registered label (for errors);
-    ``shared`` is the segmenter as estimators see it (one forward pass per
-    batch in the survey pass, ``novelmap.mission.shared_forward``).
+    ``shared`` is the segmenter the evaluation predicts with (one forward pass
+    per batch in the survey pass, ``novelmap.mission.shared_forward``).
+    ``embedder`` is the frozen embedder (``embedding.source: frozen``), None
+    where estimators embed with the segmenter; ``seen`` is the segmenter as
+    estimators and acquisition rules see it: ``shared``, or ``shared`` with
+    ``embed`` answered by the embedder (``novelmap.mission.embedder``).
     """
 
     config: PipelineConfig
@@ -59,11 +63,13 @@ class Components:
     test_grid: Grid | None
     segmenter: Segmenter
     shared: SharedForward
+    seen: Segmenter
     estimator: NoveltyEstimator
     planner: Planner
     bootstrap: Planner
     acquisition: AcquisitionRule
     labels: dict[int, str] = field(repr=False)
+    embedder: Segmenter | None = None
 
     def label(self, plugin: object) -> str:
         """The registered label of one of the run's plugin objects."""
@@ -88,6 +94,8 @@ class MissionState:
     ``memory``: what the drone observed (``annotated`` is not kept here: it is
     the pool, see :meth:`mission_memory`). ``pretrain_pending``: the
     segmenter's ``pretrain`` has yet to run (before mission 1's first fit).
+    ``embedder_pending``: the frozen embedder has yet to be fitted (on the
+    first labelled pool).
     """
 
     memory: MissionMemory
@@ -95,6 +103,7 @@ class MissionState:
     thresholds: tuple[float, float] | None = None
     cell_novelty: np.ndarray | None = None
     pretrain_pending: bool = False
+    embedder_pending: bool = False
 
     def replace(self, **changes: Any) -> MissionState:
         return dataclasses.replace(self, **changes)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from novelmap.config import PipelineConfig
+from novelmap.config import PipelineConfig, PluginRef
 from novelmap.errors import PluginError, UserError
 from novelmap.geo.geo_output import survey_affine, survey_crs
 from novelmap.geo.windowed import any_labelled
-from novelmap.interfaces import MissionMemory, World, WorldInfo, plugin_tags
+from novelmap.interfaces import MissionMemory, Segmenter, World, WorldInfo, plugin_tags
 from novelmap.mission.base import Components, MissionState
+from novelmap.mission.embedder import FrozenEmbeddings
 from novelmap.mission.shared_forward import SharedForward
 from novelmap.plugin_checks import check_world, guard, plugin_label
 from novelmap.preflight import RunPlan
@@ -79,6 +80,11 @@ def build_components(
         return obj
 
     segmenter = build("segmenter", config.segmenter)
+    embedder = None
+    if config.embedding.source == "frozen":
+        params = {**config.segmenter.params, **config.embedding.params}
+        embedder = build("segmenter", PluginRef(name=config.segmenter.name, params=params))
+        labels[id(embedder)] += ", as the frozen embedder"
     estimator = build("novelty", config.novelty)
     # Once, before the estimator's first fit: the survey grid's shape.
     with guard(labels[id(estimator)], "prepare()"):
@@ -88,13 +94,8 @@ def build_components(
     acquisition = build("acquisition", config.acquisition)
     if config.missions.plan_on == "acquisition":
         check_plan_on_acquisition(config, planner, plugin_tags(acquisition))
-    if plugin_tags(segmenter).pretrain_on == "calibration" and (
-        world.calibration is None or plan.calibration_grid is None
-    ):
-        raise UserError(
-            f"segmenter: pretraining on the calibration map, but the {config.world.name} "
-            "world has none; give it one or choose another pretrain source"
-        )
+    check_pretrain_sources(config, world, plan, segmenter=segmenter, embedding=embedder)
+    shared = SharedForward(segmenter)
     return Components(
         config=config,
         world=world,
@@ -102,22 +103,43 @@ def build_components(
         calibration_grid=plan.calibration_grid,
         test_grid=plan.test_grid,
         segmenter=segmenter,
-        # What estimators get: passes through, except in the survey pass, where
-        # prediction and embedding share one forward pass per batch.
-        shared=SharedForward(segmenter),
+        # What the evaluation predicts with: passes through, except in the survey
+        # pass, where prediction and embedding share one forward pass per batch.
+        shared=shared,
+        seen=shared if embedder is None else FrozenEmbeddings(shared, embedder),
         estimator=estimator,
         planner=planner,
         bootstrap=bootstrap,
         acquisition=acquisition,
         labels=labels,
+        embedder=embedder,
     )
+
+
+def check_pretrain_sources(
+    config: PipelineConfig, world: World, plan: RunPlan, **models: Segmenter | None
+) -> None:
+    """One line where a model (by its config section) pretrains on a calibration map
+    that the world does not have."""
+    for section, model in models.items():
+        if (
+            model is not None
+            and plugin_tags(model).pretrain_on == "calibration"
+            and (world.calibration is None or plan.calibration_grid is None)
+        ):
+            raise UserError(
+                f"{section}: pretraining on the calibration map, but the {config.world.name} "
+                "world has none; give it one or choose another pretrain source"
+            )
 
 
 def initial_state(components: Components) -> MissionState:
     """The state before mission 1: an empty pool and memory, no model; pretraining
-    (``SegmenterTags.pretrain_on``) pending where the segmenter asks for it."""
+    (``SegmenterTags.pretrain_on``) pending where the segmenter asks for it, and the
+    frozen embedder's fit where there is one."""
     wanted = plugin_tags(components.segmenter).pretrain_on
     return MissionState(
         memory=MissionMemory.empty(components.grid.shape),
         pretrain_pending=wanted in ("calibration", "survey", "own"),
+        embedder_pending=components.embedder is not None,
     )

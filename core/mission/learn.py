@@ -56,6 +56,9 @@ def learn(
         state = state.replace(pretrain_pending=False)
     t_train = train(parts, mission, pool, phase, on_epoch or _quiet)
     t0 = time.perf_counter()
+    if state.embedder_pending:
+        phase("fitting the frozen embedder")
+        state = fit_embedder(parts, state, pool)
     phase("refitting novelty")
     refit_novelty(parts, mission, pool)
     t_refit = time.perf_counter() - t0
@@ -107,10 +110,11 @@ def train(
 
 
 def refit_novelty(parts: Components, mission: int, pool: LabelledPool) -> None:
-    """Fit the novelty estimator on ``pool`` through the current segmenter."""
+    """Fit the novelty estimator on ``pool`` through the current segmenter (as
+    estimators see it: ``Components.seen``)."""
     with guard(parts.label(parts.estimator), "fit()"):
         parts.estimator.fit(
-            pool, parts.shared, seed=derive_seed(parts.config.seed, mission, "novelty")
+            pool, parts.seen, seed=derive_seed(parts.config.seed, mission, "novelty")
         )
 
 
@@ -136,3 +140,27 @@ def pretraining_images(
     if source == "survey":  # an upper bound only: this map is what the missions fly
         return grid.stack_images(world.survey, list(grid.cells()))
     return None
+
+
+def fit_embedder(parts: Components, state: MissionState, pool: LabelledPool) -> MissionState:
+    """Where the frozen embedder is still to be fitted: pretrain it where its params ask
+    and fit it on ``pool`` (the first labelled pool); the state with nothing pending."""
+    embedder = parts.embedder
+    if not state.embedder_pending or embedder is None:
+        return state
+    world, seed = parts.world, derive_seed(parts.config.seed, 0, "embedder")
+    label = parts.label(embedder)
+    source = plugin_tags(embedder).pretrain_on
+    if source is not None:
+        images = pretraining_images(source, world, parts.grid, parts.calibration_grid)
+        with guard(label, "pretrain()"):
+            embedder.pretrain(images, seed=seed)
+    with guard(label, "fit()"):
+        embedder.fit(
+            pool.images,
+            pool.labels,
+            n_classes=world.n_classes,
+            ignore_index=world.ignore_index,
+            seed=seed,
+        )
+    return state.replace(embedder_pending=False)

@@ -92,4 +92,4 @@ def candidates_from_map(
             [threshold_units(state.cell_novelty[c], state.thresholds) for c in cells]
         )
     novelty.flags.writeable = False
-    return make_candidates(parts, state, cells, novelty, parts.segmenter, mission)
+    return make_candidates(parts, state, cells, novelty, parts.seen, mission)

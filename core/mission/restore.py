@@ -17,7 +17,7 @@ from novelmap.errors import UserError
 from novelmap.interfaces import Cell, LabelledPool, MissionMemory
 from novelmap.mission.base import Components, MissionState
 from novelmap.mission.evaluate import score_novelty_map
-from novelmap.mission.learn import needs_novelty_map, refit_novelty
+from novelmap.mission.learn import fit_embedder, needs_novelty_map, refit_novelty
 from novelmap.mission.select import labelled_pool
 from novelmap.plugin_checks import guard, one_line
 from novelmap.rundir.records import MissionRecord
@@ -31,8 +31,8 @@ def restore_run(
 ) -> MissionState:
     """The state after the last committed mission of an interrupted run, its models
     loaded into ``parts``, from ``state`` (the one before mission 1)."""
-    pool_cells = [Cell(*c) for r in records for c in store.read_path(r.mission)["collected"]]
-    state = state.replace(pool_cells=tuple(pool_cells))
+    collected = [[Cell(*c) for c in store.read_path(r.mission)["collected"]] for r in records]
+    state = state.replace(pool_cells=tuple(c for cells in collected for c in cells))
     last = records[-1].mission
     state_dir = store.state_dir(last).relative_to(store.root)
 
@@ -45,6 +45,11 @@ def restore_run(
     load_planners(parts, store.read_state_json(last, PLANNER_STATE), damaged(PLANNER_STATE))
     memory = store.read_state_npz(last, MEMORY_STATE)
     state = load_memory(state, memory, damaged(MEMORY_STATE))
+    # The frozen embedder is fitted again on the first labelled pool, as learn fitted it.
+    first = next((cells for cells in collected if cells), None)
+    if state.embedder_pending and first is not None:
+        first_pool = labelled_pool(parts, state.replace(pool_cells=tuple(first)))
+        state = fit_embedder(parts, state, first_pool)
     thresholds = (records[-1].alpha, records[-1].beta)
     return restore_novelty(parts, state, last, labelled_pool(parts, state), thresholds)
 

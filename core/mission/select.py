@@ -66,7 +66,7 @@ def flown_candidates(
             dtype=np.float64,
         )
         novelty.flags.writeable = False
-    segmenter = parts.segmenter if state.thresholds is not None else None
+    segmenter = parts.seen if state.thresholds is not None else None
     return make_candidates(parts, state, cells, novelty, segmenter, mission)
 
 

@@ -55,7 +55,7 @@ from novelmap.mission.build import build_components, initial_state
 from novelmap.mission.commit import planner_state, save_segmenter
 from novelmap.mission.flight import Flight
 from novelmap.mission.fly import observation_from_heatmap, observe
-from novelmap.mission.learn import learn
+from novelmap.mission.learn import fit_embedder, learn
 from novelmap.mission.plan import plan_mission
 from novelmap.mission.restore import load_planners, load_segmenter, restore_novelty
 from novelmap.mission.select import new_cells
@@ -318,6 +318,10 @@ class Session:
             state = load_segmenter(
                 parts, state, checkpoint, self._damaged(f"{model['dir']}/segmenter.pt")
             )
+            # The frozen embedder, fitted again on the pool of the first retrain.
+            if state.embedder_pending:
+                first = self._pool(model.get("embedder_pool", model["pool"]))
+                state = fit_embedder(parts, state, first)
             state = restore_novelty(
                 parts,
                 state,
@@ -835,6 +839,7 @@ class Session:
                     "dir": directory,
                     "mission": status["mission"],
                     "pool": status["pool"],
+                    "embedder_pool": (old or {}).get("embedder_pool", status["pool"]),
                     "alpha": alpha,
                     "beta": beta,
                     "calibration": learned.calibration,
