@@ -1,0 +1,39 @@
+# Labels that count (issue 23): the ceiling of Dubai tile 5 alone, seed 0. Named and
+# hashed exactly as the ceiling row of labels-dubai5.yaml and written into the same
+# directory, so that its summary holds the ceiling.
+#
+#   novelmap matrix examples/matrices/labels-ceiling-dubai5.yaml --workers 1 --resume
+#   novelmap summarize runs/labels-dubai5
+description: >-
+  The ceiling (every survey cell labelled, one mission), seed 0, Dubai tile 5.
+base: ../dubai/tile.yaml
+set:
+  missions.count: 5
+  missions.annotation_budget: 20
+  threads: 1
+  world.params.image: runs/dubai/tile5/image.png
+  world.params.labels: runs/dubai/tile5/mask.png
+  world.params.calibration_image: runs/dubai/tile1/image.png
+  world.params.calibration_labels: runs/dubai/tile1/mask.png
+  world.params.name: dubai-tile5
+axes:
+  seed: [0]
+  missions.candidates: [flown, survey]
+  planner.name: [ipp, random_walk, small_lawnmower, oracle]
+  acquisition.name:
+    [novelty_diversity, random, entropy, margin, bald, coreset, class_balance, badge]
+exclude:
+  # Everything but the survey row of the lawnmower with the default rule, which the
+  # include below makes the ceiling (as in labels-dubai5.yaml).
+  - {missions.candidates: flown}
+  - {missions.candidates: survey, planner.name: [ipp, random_walk, oracle]}
+  - missions.candidates: survey
+    acquisition.name: [random, entropy, margin, bald, coreset, class_balance, badge]
+include:
+  # The ceiling: every survey cell annotated in one mission, no budget.
+  - missions.candidates: survey
+    planner.name: small_lawnmower
+    acquisition.name: novelty_diversity
+    missions.annotation_budget: null
+    missions.count: 1
+output: runs/labels-dubai5
