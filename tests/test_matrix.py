@@ -359,6 +359,10 @@ EXAMPLE_COUNTS = {
     "stability-random": 10,
     "labels": 100,
     "labels-ceiling": 5,
+    "labels-ceiling-dubai1": 1,
+    "labels-ceiling-dubai4": 1,
+    "labels-ceiling-dubai5": 1,
+    "labels-frozen-dubai1": 6,
     "labels-core": 25,
     "labels-core-dubai1": 25,
     "labels-core-dubai4": 25,
@@ -378,6 +382,10 @@ EXAMPLE_OUTPUTS = {
     "labels-core-dubai4": "runs/labels-dubai4",
     "labels-core-dubai5": "runs/labels-dubai5",
     "labels-oracle": "runs/labels",
+    # Each Dubai world's ceiling alone, into its full matrix's directory.
+    "labels-ceiling-dubai1": "runs/labels-dubai1",
+    "labels-ceiling-dubai4": "runs/labels-dubai4",
+    "labels-ceiling-dubai5": "runs/labels-dubai5",
 }
 
 
@@ -396,7 +404,8 @@ def test_example_matrices_expand(name, count):
 @pytest.mark.parametrize(
     ("part", "world", "runs"),
     [("-core", "", 25), ("-core", "-dubai1", 25), ("-core", "-dubai4", 25)]
-    + [("-core", "-dubai5", 25), ("-oracle", "", 30)],
+    + [("-core", "-dubai5", 25), ("-oracle", "", 30)]
+    + [("-ceiling", w, 1) for w in ("-dubai1", "-dubai4", "-dubai5")],
 )
 def test_the_core_labels_runs_are_runs_of_the_full_matrix(part, world, runs):
     # The same base and settings and a subset of the assignments: the same run names
