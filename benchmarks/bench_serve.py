@@ -11,7 +11,8 @@ moment the client sends the ``.npy`` image to the moment it has parsed the
 next waypoint. The baselines, from the same run: the server's own
 in-process time to score the image (``mission.fly.observe``: FCN embed,
 kNN search, heatmap mean and gradient), which every step reports, and the
-unscored steps of mission 1. Budget: 100 ms at the 95th percentile.
+unscored steps of mission 1. Budget: 100 ms at the 95th percentile; issue
+28's target, with each step's commit one journal record and one fsync: 25 ms.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from novelmap.registry import get_registry
 from novelmap.serve.codec import npy_bytes, npz_bytes
 
 BUDGET_S = 0.100
+TARGET_P95_S = 0.025  # issue 28
 
 
 def cases(options) -> list[dict]:
@@ -172,6 +174,9 @@ def run(case: dict, options) -> dict:
         "unscored_p95_s": percentile(first["trips"], 95),
         "within_budget": p95 < BUDGET_S,
         "budget_s": BUDGET_S,
+        "within_target": p95 <= TARGET_P95_S,
+        "target_p95_s": TARGET_P95_S,
+        "commit_share_p50": ratio(statistics.median(second["server"]["commit"]), p50),
         "startup_s": startup,
         "retrain_s": retrain_s,
         "retrain_train_s": status["seconds"]["train"],
@@ -189,5 +194,6 @@ def summary(row: dict) -> str:
         f"(x{row['p95_vs_score']:.1f} of in-process scoring {1e3 * row['score_in_process_s']:.1f} ms; "
         f"server: decode {ms['decode']:.1f}, score {ms['score']:.1f}, plan {ms['plan']:.2f}, "
         f"commit {ms['commit']:.1f}); unscored p50 {1e3 * row['unscored_p50_s']:.1f} ms; "
-        f"retrain {row['retrain_s']:.0f} s; {'within' if row['within_budget'] else 'OVER'} 100 ms"
+        f"retrain {row['retrain_s']:.0f} s; {'within' if row['within_budget'] else 'OVER'} 100 ms, "
+        f"p95 {'within' if row.get('within_target') else 'over'} the 25 ms target"
     )

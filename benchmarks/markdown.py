@@ -260,6 +260,7 @@ def serve(rows: list[dict]) -> str:
             [f"unscored steps (mission 1, no model): {r['unscored_steps']}, p50 / p95 ms",
              f"{1e3 * r['unscored_p50_s']:.1f} / {1e3 * r['unscored_p95_s']:.1f}"],
             ["p95 < 100 ms", ok],
+            ["p95 <= 25 ms (issue 28)", "-" if "within_target" not in r else "yes" if r["within_target"] else "**no**"],
             ["server start / retrain (train + refit) s",
              f"{r['startup_s']:.1f} / {r['retrain_s']:.1f} ({r['retrain_train_s']:.1f} + {r['retrain_refit_s']:.1f})"],
             ["server peak RSS", "-" if rss is None else f"{rss:.0f} MiB"],

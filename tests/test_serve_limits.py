@@ -239,7 +239,7 @@ def test_an_npy_header_claiming_a_huge_array_is_refused_before_it_is_allocated(s
     image = np.asfortranarray(grid.cell_image(survey, (1, 1)))
     answer = _ok(client.post(images, content=npy_bytes(image)))
     assert answer["step"] == 1
-    stored = np.load(service.store.path(sid, "images/1_1.npy"))
+    stored = service.store.read_array(sid, "images/1_1.npy")
     assert np.array_equal(stored, grid.cell_image(survey, (1, 1)))
 
 

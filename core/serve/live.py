@@ -151,19 +151,12 @@ def prediction_png(service: Service, session: Session) -> bytes | None:
 
 
 def followed(service: Service, sid: str | None) -> Session | None:
-    """The session ``sid``, or without it the one whose ``session.json`` changed last."""
+    """The session ``sid``, or without it the one that committed last."""
     if sid:
         return service.sessions.get(sid)
     if not service.sessions:
         return None
-
-    def changed(s: Session) -> float:
-        try:
-            return service.store.path(s.sid, "session.json").stat().st_mtime_ns
-        except OSError:
-            return 0.0
-
-    return max(service.sessions.values(), key=changed)
+    return max(service.sessions.values(), key=lambda s: service.store.changed(s.sid))
 
 
 async def events(

@@ -65,7 +65,7 @@ from novelmap.registry import Registry
 from novelmap.rundir.results import json_safe
 from novelmap.serve.codec import Limits, check_labels, decode_image
 from novelmap.serve.errors import ApiError
-from novelmap.serve.store import SESSION_ID, StateStore
+from novelmap.serve.store import JOURNAL_SEQ, SESSION_ID, StateStore
 from novelmap.version import __version__
 
 #: Mission states: ``flying`` (waiting for the image at the current cell),
@@ -132,6 +132,38 @@ class Georef:
         return Cell(math.floor(row / size), math.floor(col / size))
 
 
+def committed(store: StateStore, sid: str) -> dict[str, Any]:
+    """Session ``sid`` as committed: its snapshot with the journal's steps after it."""
+    data = store.read_session(sid)
+    steps = store.read_steps(sid, data)
+    data.pop(JOURNAL_SEQ, None)  # the store's own; each snapshot writes it anew
+    for step in steps:
+        _apply_step(
+            data, step, lambda problem: store.damaged(f"sessions/{sid}/journal.log", problem)
+        )
+    return data
+
+
+def _apply_step(data: dict[str, Any], step: dict[str, Any], damaged) -> None:
+    """Apply one journal record (``Session.observe``'s ``step``) to the session's data."""
+    try:
+        n, k = int(step["mission"]), int(step["steps"])
+        m = data["missions"][n - 1] if n >= 1 else None
+        if m is None or m["steps"] != k - 1:
+            raise damaged(
+                f"record {step.get('seq')} (mission {n}, step {k}) does not follow the snapshot"
+            )
+        m["steps"], m["state"], m["answered"] = k, step["state"], step["answered"]
+        if step["next"] is not None:
+            m["path"].append(step["next"])
+        if step["image"] is not None and step["image"] not in data["images"]:
+            data["images"].append(step["image"])
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise damaged(
+            f"record {step.get('seq')} is not a step ({type(exc).__name__}: {exc})"
+        ) from None
+
+
 class Service:
     """The sessions of one config: its world, the state directory and the retrain worker."""
 
@@ -162,8 +194,10 @@ class Service:
         self._running: Session | None = None
         # Read every session now: a damaged one is found before the server starts.
         self.sessions = {
-            sid: Session(self, sid, store.read_session(sid)) for sid in store.session_ids()
+            sid: Session(self, sid, committed(store, sid)) for sid in store.session_ids()
         }
+        for sid, session in self.sessions.items():
+            store.settle(sid, session.data)
         self._worker = threading.Thread(target=self._work, name="novelmap-retrain", daemon=True)
         self._worker.start()
         for session in self.sessions.values():
@@ -293,7 +327,7 @@ class Session:
     def _forget(self) -> None:
         """Drop the live state and read the committed one back (after a failed event)."""
         self.parts = self.state = self.plan = self.flight = None
-        self.data = self.store.read_session(self.sid)
+        self.data = committed(self.store, self.sid)
         self._index()
 
     def _damaged(self, what: str):
@@ -584,26 +618,27 @@ class Session:
                     "novelty": novelty,
                 }
             )
+            # One journal record commits the step (_apply_step replays it), its answer
+            # included: a lost one is asked again (_repeated).
+            first = here not in self.images
+            arrays = {f"images/{_name(here)}.npy": image} if first else {}
+            if observation.heatmap is not None:
+                arrays[self._heat_name(n, step)] = np.asarray(observation.heatmap)
+            record = {
+                "mission": n,
+                "steps": step + 1,
+                "next": None if nxt is None else list(nxt),
+                "state": "over" if flight.over else m["state"],
+                "answered": {"sha256": digest, "answer": answer},
+                "image": list(here) if first else None,
+            }
             try:
-                if here not in self.images:
-                    self.store.write_array(self.sid, f"images/{_name(here)}.npy", image)
-                    self.images.add(here)
-                    self.data["images"].append(list(here))
-                if observation.heatmap is not None:
-                    self.store.write_array(
-                        self.sid, self._heat_name(n, step), np.asarray(observation.heatmap)
-                    )
-                m["steps"] = step + 1
-                if nxt is not None:
-                    m["path"].append(list(nxt))
-                if flight.over:
-                    m["state"] = "over"
-                # The answer is committed with the step: a lost one is asked again (_repeated).
-                m["answered"] = {"sha256": digest, "answer": answer}
-                self._commit()
+                self.store.commit_step(self.sid, record, arrays)
             except BaseException:
                 self._forget()
                 raise
+            _apply_step(self.data, record, AssertionError)
+            self.images.add(here)
             t3 = time.perf_counter()
             seconds = {"decode": t0 - t_start, "score": t1 - t0, "plan": t2 - t1}
             return {**answer, "repeated": False, "seconds": {**seconds, "commit": t3 - t2}}

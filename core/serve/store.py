@@ -7,19 +7,29 @@
       .lock                        held (flock) by the running service; names its pid and host
       config.yaml                  the resolved config the sessions belong to
       service.json                 its config hash and the novelmap version
-      sessions/<id>/session.json   the session: missions, steps, pool, model, retrain status
+      sessions/<id>/session.json   the session's snapshot: missions, steps, pool, model, retrain
+      sessions/<id>/journal.log    the steps since the snapshot, one record each (serve/journal.py)
       sessions/<id>/images/R_C.npy the first image the drone took at cell (R, C)
       sessions/<id>/labels/R_C.npy the labels uploaded for that cell
       sessions/<id>/missions/NNN/heat/KKKK.npy  the novelty heatmap of step KKKK (replay)
       sessions/<id>/models/KKKK/segmenter.pt    the segmenter of retrain KKKK (last two kept)
 
-Commit point: an event (a session or mission opened, an image observed, a
-mission ended, labels uploaded, a retrain finished) writes its files first,
-each atomically (``novelmap.rundir.results.atomic_write``: a temporary name, then a
-rename), and rewrites ``session.json`` last: that rename is the commit.
-Files an interrupted event left behind are not referenced by ``session.json``
-and are overwritten or removed later; temporary files are removed when the
-service opens the directory.
+Commit points. A step (an image observed) appends one record to
+``journal.log`` and syncs it once (``novelmap.serve.journal``): the record
+holds the step's change to its mission, its answer, its heatmap and, the
+first time a cell is seen, its image. Every other event (a session or
+mission opened, a mission ended, labels uploaded, a retrain finished) writes
+its files first, each atomically (``novelmap.rundir.results.atomic_write``: a
+temporary name, then a rename), and rewrites ``session.json`` last: that
+rename is its commit. The snapshot names the last journal record it holds
+(``journal_seq``); reading a session back is the snapshot plus the records
+after it. Compaction: once the journal passes ``COMPACT_BYTES``, and when
+the service opens the directory, the arrays of its records are written to
+their own files and the journal is emptied, after a snapshot that holds
+every record, so each step's data is in one of the two places at every
+moment. Files an interrupted event left behind are not referenced by
+``session.json`` and are overwritten or removed later; temporary files are
+removed when the service opens the directory.
 
 Ownership, as for run directories: novelmap writes only into a directory that
 is new, empty or carries this marker; the lock is an ``flock`` the kernel
@@ -29,9 +39,11 @@ refused and a killed one is simply taken over.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import shutil
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -49,16 +61,24 @@ from novelmap.rundir.results import (
     write_json,
     write_text,
 )
+from novelmap.serve.journal import Journal, fsync_dir
 
 MARKER = ".novelmap-serve"
 CONFIG = "config.yaml"
 SERVICE = "service.json"
 SESSIONS = "sessions"
 SESSION = "session.json"
+JOURNAL = "journal.log"
+#: The snapshot's key naming the last journal record it holds.
+JOURNAL_SEQ = "journal_seq"
+#: A journal longer than this is compacted at the next snapshot (about 340 default images).
+COMPACT_BYTES = 64 * 2**20
 SESSION_ID = re.compile(r"^[a-z0-9]{1,32}$")
 #: The arrays a session writes: ``images/R_C.npy``, ``labels/R_C.npy``, ``heat/KKKK.npy``.
 CELL_ARRAY = re.compile(r"^\d+_\d+\.npy$")
 STEP_ARRAY = re.compile(r"^\d{4,}\.npy$")
+#: The names a journal record's arrays may have: files of the layout above.
+JOURNALED = re.compile(r"^(images/\d+_\d+|missions/\d{3}/heat/\d{4,})\.npy$")
 
 
 def _is_folder(path: Path) -> bool:
@@ -85,6 +105,11 @@ class StateStore(OwnedDirectory):
     NOUNS = "service state directories"
     OPTION = "--state"
     LOCK_REMEDY = "stop that service, or use another --state"
+
+    def __init__(self, root: str | Path) -> None:
+        super().__init__(root)
+        self._journals: dict[str, Journal] = {}
+        self._journals_lock = threading.Lock()
 
     def damaged(self, name: str | Path, problem: str) -> DamagedRunError:
         return DamagedRunError(
@@ -160,11 +185,72 @@ class StateStore(OwnedDirectory):
         )
 
     def read_session(self, sid: str) -> dict[str, Any]:
+        """The session's snapshot (``session.json``); :meth:`read_steps` has the rest."""
         return self._read_json(Path(SESSIONS) / sid / SESSION)
 
-    def commit_session(self, sid: str, data: dict[str, Any]) -> None:
-        """Rewrite ``session.json`` atomically: the commit point of every event."""
-        write_json(self.session_dir(sid) / SESSION, json_safe(data))
+    def read_steps(self, sid: str, snapshot: dict[str, Any]) -> list[dict[str, Any]]:
+        """The headers of the journal's records after ``snapshot`` (read by
+        :meth:`read_session`), in order; a torn last record is cut off."""
+        seq = snapshot.get(JOURNAL_SEQ, 0)  # 0: a snapshot from before the journal
+        if not isinstance(seq, int) or seq < 0:
+            raise self.damaged(Path(SESSIONS) / sid / SESSION, f"{JOURNAL_SEQ} is not a count")
+        return self._journal(sid).load(seq)
+
+    def commit_session(self, sid: str, data: dict[str, Any], compact: bool = False) -> None:
+        """Rewrite ``session.json`` atomically (the commit point of every event but a
+        step), naming the last journal record it holds; then compact the journal
+        when it is long (or ``compact``)."""
+        journal = self._journal(sid)
+        write_json(self.session_dir(sid) / SESSION, json_safe({**data, JOURNAL_SEQ: journal.seq}))
+        if journal.size and (compact or journal.size >= COMPACT_BYTES):
+            # The snapshot holds every record now: their arrays go to their own files.
+            # Their folders' entries, the snapshot's included, are synced before the
+            # journal is emptied, so that a power loss cannot undo one and not the other.
+            folders = {self.session_dir(sid)}
+            for name in list(journal.index):
+                self.write_array(sid, name, journal.array(name))
+                folders.add((self.session_dir(sid) / name).parent)
+            for folder in sorted(folders):
+                fsync_dir(folder)
+            journal.reset()
+
+    def commit_step(self, sid: str, step: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        """Append a step (its change, as JSON, and its arrays, by file name) to the
+        session's journal, with one fsync: the commit point of a step."""
+        for name in arrays:
+            if not JOURNALED.match(name):
+                raise ValueError(f"not an array a journal holds: {name!r}")
+        self._journal(sid).append(json_safe(step), arrays)
+
+    def changed(self, sid: str) -> int:
+        """When the session last committed (ns since the epoch; 0 if never)."""
+        times = []
+        for name in (SESSION, JOURNAL):
+            with contextlib.suppress(OSError):  # not written yet
+                times.append((self.session_dir(sid) / name).stat().st_mtime_ns)
+        return max(times, default=0)
+
+    def settle(self, sid: str, data: dict[str, Any]) -> None:
+        """When the service opens the directory: a session whose journal holds records
+        gets a snapshot of ``data`` (its committed state) and an empty journal."""
+        if self._journal(sid).size:
+            self.commit_session(sid, data, compact=True)
+
+    def unlock(self) -> None:
+        with self._journals_lock:  # the service stops: close the journals' files
+            for journal in self._journals.values():
+                journal.close()
+        super().unlock()
+
+    def _journal(self, sid: str) -> Journal:
+        with self._journals_lock:
+            journal = self._journals.get(sid)
+            if journal is None:
+                journal = self._journals[sid] = Journal(
+                    self.session_dir(sid) / JOURNAL,
+                    lambda problem: self.damaged(Path(SESSIONS) / sid / JOURNAL, problem),
+                )
+            return journal
 
     def write_array(self, sid: str, name: str, array: np.ndarray) -> None:
         atomic_write(
@@ -174,6 +260,10 @@ class StateStore(OwnedDirectory):
         )
 
     def read_array(self, sid: str, name: str) -> np.ndarray:
+        """An array of the session: from its journal record while it has one, else its file."""
+        journaled = self._journal(sid).array(name)
+        if journaled is not None:
+            return journaled
         rel = Path(SESSIONS) / sid / name
         try:
             return np.load(self.root / rel, allow_pickle=False)
