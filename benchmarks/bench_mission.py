@@ -17,7 +17,12 @@ in its own subprocess (see ``VARIANTS``):
 * ``frozen``: the encoder pretrained self-supervised (``contrastive``) on the
   calibration map's cells before mission 1, then frozen (``freeze:
   encoder``): fits train the head only;
-* ``finetuned``: the same pretraining, then every layer trains.
+* ``finetuned``: the same pretraining, then every layer trains;
+* ``sampled``: not a segmenter variant but an evaluation one: mIoU on the fixed
+  quarter of the cells ``evaluation.sample: 0.25`` draws (issue 28). Its models
+  and flights are the default's (the evaluation feeds nothing back), so
+  ``miou_error`` (its mIoU minus the default's, the full map's) is the error of
+  the subsample, set beside the bound the record carries (``miou_bound``).
 
 A pretrained variant pretrains into a fresh, empty ``pretrain_cache_dir``
 inside its case, so the pretraining is really done and timed (a user cache
@@ -51,6 +56,7 @@ VARIANTS: dict[str, list[str]] = {
         "segmenter.params.freeze=encoder",
     ],
     "finetuned": ["segmenter.params.pretrain_objective=contrastive"],
+    "sampled": ["evaluation.sample=0.25"],
 }
 #: The baseline variant of ``cycle_vs_default``.
 BASELINE = "default"
@@ -140,6 +146,7 @@ def phase_table(records: list[dict], cells: int) -> list[dict]:
             "miou": r["miou"],
             **{f"{p}_s": r["seconds"][p] for p in PHASES},
             "pretrain_s": r["seconds"].get("pretrain"),  # mission 1 of a pretraining variant
+            "miou_bound": (r.get("evaluation_sample") or {}).get("miou_bound"),
         }
         for r in records
     ]
@@ -181,18 +188,21 @@ def combine(rows: list[dict]) -> list[dict]:
     of the same grid: ``cycle_vs_default`` of each mission (the same mission's cycle) and
     ``pretrain_vs_default_cycle`` (over the default's mission-1 cycle), per mission and
     per case. None where the grid has no ``default`` case that ran, or no pretraining."""
-    baselines = {
-        r["grid"]: {m["mission"]: m["cycle_s"] for m in r["missions"]}
+    defaults = {
+        r["grid"]: {m["mission"]: m for m in r["missions"]}
         for r in rows
         if "error" not in r and r.get("variant", BASELINE) == BASELINE
     }
     for r in rows:
         if "error" in r:
             continue
-        base = baselines.get(r["grid"], {})
+        base = {n: m["cycle_s"] for n, m in defaults.get(r["grid"], {}).items()}
         first = base.get(1)
         for m in r["missions"]:
             m["cycle_vs_default"] = ratio(m["cycle_s"], base.get(m["mission"]))
+            full = defaults.get(r["grid"], {}).get(m["mission"], {}).get("miou")
+            both = full is not None and m["miou"] is not None
+            m["miou_error"] = m["miou"] - full if both else None
             pretrain = m.get("pretrain_s")
             m["pretrain_vs_default_cycle"] = None if pretrain is None else ratio(pretrain, first)
         pretrain = r.get("pretrain_s")

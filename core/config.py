@@ -34,6 +34,7 @@ from pydantic import (
     PrivateAttr,
     ValidationInfo,
     field_validator,
+    model_validator,
 )
 
 from novelmap.errors import UserError
@@ -229,6 +230,13 @@ class EvaluationConfig(_Strict):
         0, ge=0, le=4096, description="tile overlap in px for whole-map prediction, 0 to 4096"
     )
     batch_size: int = Field(32, ge=1, le=4096, description="cells per forward pass, 1 to 4096")
+    sample: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="share of the evaluation map's cells mIoU is measured on (a fixed, seeded "
+        "subsample; its error bound goes into the record); 1 = every cell, the full map",
+    )
     quantiles: tuple[float, float] = Field(
         (0.25, 0.75),
         description="quantiles [low, high] of calibration-map cell novelty giving alpha and "
@@ -240,6 +248,15 @@ class EvaluationConfig(_Strict):
         "calibration map where it has one (else held_out), or held_out: pool cells the "
         "segmenter did not train on, which come from the survey itself",
     )
+
+    @model_validator(mode="after")
+    def _sample_needs_tiles(self) -> EvaluationConfig:
+        if self.sample < 1 and self.overlap:
+            raise ValueError(
+                f"sample {self.sample} needs overlap 0 (overlapping tiles cover every cell); "
+                f"got overlap {self.overlap}"
+            )
+        return self
 
     @field_validator("quantiles")
     @classmethod

@@ -135,10 +135,16 @@ def test_on_batch_is_refused_with_overlapping_tiles(fitted):
         evaluate_map(seg, data, grid, 2, 255, overlap=4, on_batch=lambda images, cells: None)
 
 
-def test_a_run_without_saved_maps_skips_the_novelty_map_and_keeps_its_numbers(tmp_path):
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """The tiny pipeline as it is: maps saved, the novelty map from the shared pass."""
+    return run_pipeline(TINY, out=tmp_path_factory.mktemp("shared") / "run")
+
+
+def test_a_run_without_saved_maps_skips_the_novelty_map_and_keeps_its_numbers(tmp_path, tiny_run):
     """With ``save_maps`` off and a calibration map, the novelty map is skipped
     altogether; with it on, it comes from the shared pass. The mIoU is the same."""
-    shared_run = run_pipeline(TINY, out=tmp_path / "shared")
+    shared_run = tiny_run
     skipped = run_pipeline({**TINY, "output": {"save_maps": False}}, out=tmp_path / "skipped")
     for a, b in zip(shared_run.records, skipped.records, strict=True):
         assert a["miou"] == b["miou"]
@@ -147,3 +153,24 @@ def test_a_run_without_saved_maps_skips_the_novelty_map_and_keeps_its_numbers(tm
     # The oracle reads every cell's novelty: the map is scored even without saved maps.
     oracle = {**TINY, "planner": {"name": "oracle"}, "output": {"save_maps": False}}
     assert len(run_pipeline(oracle, out=tmp_path / "oracle").records) == 2
+
+
+def test_a_sampled_run_keeps_the_novelty_map_whole_and_records_its_bound(tmp_path, tiny_run):
+    """``evaluation.sample``: the cells outside the sample are scored without the shared
+    pass (docs/config.md); the mIoU is within the bound the record carries."""
+    sampled = run_pipeline({**TINY, "evaluation": {"sample": 0.5}}, out=tmp_path / "sampled")
+    for full, part in zip(tiny_run.records, sampled.records, strict=True):
+        # The evaluation feeds nothing back: the same flights, pool and thresholds.
+        assert (part["labelled_images"], part["alpha"], part["beta"]) == (
+            full["labelled_images"],
+            full["alpha"],
+            full["beta"],
+        )
+        assert part["evaluation_sample"]["cells"] == 8 and part["evaluation_sample"]["of"] == 16
+        assert "evaluation_sample" not in full
+        assert abs(part["miou"] - full["miou"]) <= part["evaluation_sample"]["miou_bound"]
+    maps = np.load(tmp_path / "sampled" / "missions" / "002" / "maps.npz")
+    whole = np.load(tiny_run.run_dir / "missions" / "002" / "maps.npz")
+    assert np.isfinite(maps["cell_novelty"]).all()
+    np.testing.assert_allclose(maps["cell_novelty"], whole["cell_novelty"], rtol=1e-4)
+    assert (maps["prediction"] == 255).mean() == pytest.approx(0.5)  # the unsampled half

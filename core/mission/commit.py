@@ -73,6 +73,7 @@ def mission_record(
         beta=float(beta),
         calibration=learned.calibration,
         annotation_cost=spent,
+        evaluation_sample=scores.get("sample"),
         seconds=seconds,
     )
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -11,6 +12,7 @@ from novelmap.interfaces import Cell, MapData
 from novelmap.mission.base import Components
 from novelmap.mission.evaluation import evaluate_map
 from novelmap.mission.scoring import NoveltyField, score_map
+from novelmap.mission.seeding import derive_rng
 from novelmap.plugin_checks import guard
 
 
@@ -25,6 +27,7 @@ def evaluate_segmenter(
     data = parts.world.test if on_test else parts.world.survey
     grid = parts.test_grid if on_test else parts.grid
     field = NoveltyField(grid) if with_novelty else None
+    sample = sampled_cells(grid, cfg.sample, parts.config.seed)
 
     def score(images: np.ndarray, cells: list[Cell]) -> None:
         field.add(cells, parts.score(images, cells))
@@ -39,8 +42,29 @@ def evaluate_segmenter(
             overlap=cfg.overlap,
             batch_size=cfg.batch_size,
             on_batch=score if with_novelty else None,
+            cells=sample,
         )
+    if field is not None and sample is not None:
+        # The cells left out of the sample are scored outside the shared pass, so that
+        # the estimator's embed stops at its layer: the novelty map stays whole.
+        chosen = set(sample)
+        rest = [c for c in grid.cells() if c not in chosen]
+        for start in range(0, len(rest), cfg.batch_size):
+            batch = rest[start : start + cfg.batch_size]
+            score(grid.stack_images(data, batch), batch)
     return (scores, prediction), field
+
+
+def sampled_cells(grid: Grid, share: float, seed: int) -> list[Cell] | None:
+    """The fixed subsample ``evaluation.sample`` measures mIoU on: ``ceil(share * cells)``
+    cells drawn without replacement from the run's seed (the same for every mission,
+    so the missions' mIoU stay comparable), in row-major order; None for every cell."""
+    if share >= 1:
+        return None
+    cells = list(grid.cells())
+    n = max(1, math.ceil(share * len(cells)))
+    picked = np.sort(derive_rng(seed, 0, "evaluation").permutation(len(cells))[:n])
+    return [cells[i] for i in picked]
 
 
 def shares_forward_pass(parts: Components) -> bool:

@@ -19,6 +19,12 @@ and, near cell edges, its neighbours'), and its label is the argmax of that
 mean (ties go to the lower class id). Tiles reaching beyond the grid's extent
 are cut at its edge.
 
+A subsample (``cells``, overlap 0 only) predicts and scores only those
+cells: the rest of the label map is -1, and the scores carry ``sample``, the
+cells evaluated and a bound on the mIoU's error against the full map: three
+jackknife standard errors over the sampled cells, with the finite-population
+correction ``sqrt(1 - n / N)`` (a statistical bound, not a certain one).
+
 Memory: without overlap, labels are taken per batch of cells; with overlap,
 probabilities are accumulated for one band of ``cell_size + 2 * overlap`` pixel
 rows at a time, never for the whole map. ``evaluate_map`` counts the
@@ -80,10 +86,12 @@ def _tiled_blocks(
     grid: Grid,
     batch_size: int,
     on_batch: BatchCallback | None = None,
+    cells: list[Cell] | None = None,
 ) -> Iterator[Block]:
-    """One block per cell: argmax of its own tile, margin cropped off."""
+    """One block per cell (of ``cells``, default all): argmax of its own tile, margin
+    cropped off."""
     s, m = grid.cell_size, grid.margin
-    for batch in _batches(list(grid.cells()), batch_size):
+    for batch in _batches(list(grid.cells()) if cells is None else cells, batch_size):
         images = grid.stack_images(data, batch)
         if on_batch is not None:
             on_batch(images, batch)
@@ -137,8 +145,10 @@ def iter_predicted_blocks(
     overlap: int = 0,
     batch_size: int = 32,
     on_batch: BatchCallback | None = None,
+    cells: list[Cell] | None = None,
 ) -> Iterator[Block]:
-    """Predicted label blocks that together cover the grid's extent exactly once.
+    """Predicted label blocks that together cover the grid's extent exactly once
+    (with ``cells``, overlap 0 only: those cells' blocks).
 
     ``on_batch`` sees each batch of camera images (``Grid.cell_image``) before
     it is predicted, for work that shares the pass; overlap 0 only, since
@@ -146,9 +156,9 @@ def iter_predicted_blocks(
     """
     _check_arguments(data, grid, overlap, batch_size)
     if overlap == 0:
-        return _tiled_blocks(segmenter, data, grid, batch_size, on_batch)
-    if on_batch is not None:
-        raise ValueError("iter_predicted_blocks: on_batch needs overlap 0")
+        return _tiled_blocks(segmenter, data, grid, batch_size, on_batch, cells)
+    if on_batch is not None or cells is not None:
+        raise ValueError("iter_predicted_blocks: on_batch and cells need overlap 0")
     return _overlapping_blocks(segmenter, data, grid, int(overlap), batch_size)
 
 
@@ -190,6 +200,7 @@ def evaluate_map(
     overlap: int = 0,
     batch_size: int = 32,
     on_batch: BatchCallback | None = None,
+    cells: list[Cell] | None = None,
 ) -> tuple[dict, np.ndarray]:
     """Scores of the segmenter over the grid's cells, and the predicted label map.
 
@@ -199,7 +210,9 @@ def evaluate_map(
     truth and prediction; ``miou``, the mean over the other classes
     (``novelmap.mission.metrics``); ``pixel_accuracy``; and ``pixels``, the number of
     pixels evaluated. Only labelled pixels inside grid cells count.
-    ``on_batch`` as in :func:`iter_predicted_blocks`.
+    ``on_batch`` as in :func:`iter_predicted_blocks`. With ``cells`` (a
+    subsample) only they are evaluated, the rest of ``prediction`` is -1, and
+    ``scores["sample"]`` is ``{"cells", "of", "miou_bound"}`` (module docstring).
     """
     if data.labels.shape[:2] != data.image.shape[:2]:
         raise UserError(
@@ -207,12 +220,14 @@ def evaluate_map(
             f"of shape {data.image.shape[:2]}"
         )
     truth = grid_truth(data, grid, ignore_index)
-    prediction = np.zeros(truth.shape, dtype=np.int32)
-    confusion = np.zeros((n_classes, n_classes), dtype=np.int64)
-    blocks = iter_predicted_blocks(segmenter, data, grid, overlap, batch_size, on_batch)
+    prediction = np.full(truth.shape, 0 if cells is None else -1, dtype=np.int32)
+    per_block = []
+    blocks = iter_predicted_blocks(segmenter, data, grid, overlap, batch_size, on_batch, cells)
     for (y0, y1, x0, x1), labels in blocks:
         prediction[y0:y1, x0:x1] = labels
-        confusion += metrics.confusion_matrix(truth[y0:y1, x0:x1], labels, n_classes, ignore_index)
+        cm = metrics.confusion_matrix(truth[y0:y1, x0:x1], labels, n_classes, ignore_index)
+        per_block.append(cm)
+    confusion = np.sum(per_block, axis=0, dtype=np.int64)
     scores = {
         "confusion": confusion.tolist(),
         "iou": [_nan_to_none(v) for v in metrics.iou_per_class(confusion)],
@@ -220,4 +235,12 @@ def evaluate_map(
         "pixel_accuracy": _nan_to_none(metrics.pixel_accuracy(confusion)),
         "pixels": int(confusion.sum()),
     }
+    if cells is not None:
+        n, total = len(cells), grid.rows * grid.cols
+        error = metrics.miou_standard_error(np.stack(per_block))
+        scores["sample"] = {
+            "cells": n,
+            "of": total,
+            "miou_bound": _nan_to_none(3.0 * error * np.sqrt(1.0 - n / total)),
+        }
     return scores, prediction

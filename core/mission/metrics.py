@@ -50,6 +50,27 @@ def mean_iou(confusion: np.ndarray) -> float:
     return float(np.nanmean(iou)) if np.isfinite(iou).any() else float("nan")
 
 
+def miou_standard_error(per_cell: np.ndarray) -> float:
+    """Jackknife standard error of the mIoU of ``per_cell.sum(0)``, ``per_cell`` being
+    ``(n, K, K)`` confusion matrices of the ``n`` sampled cells (each left out in turn).
+    NaN with fewer than 2 cells."""
+    cm = np.asarray(per_cell, dtype=np.float64)
+    n = len(cm)
+    if n < 2:
+        return float("nan")
+    rest = cm.sum(axis=0)[None] - cm
+    tp = np.diagonal(rest, axis1=1, axis2=2)
+    union = rest.sum(axis=1) + rest.sum(axis=2) - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, tp / union, np.nan)
+    present = np.isfinite(iou).any(axis=1)
+    if not present.all():
+        return float("nan")
+    with np.errstate(invalid="ignore"):
+        theta = np.nanmean(iou, axis=1)
+    return float(np.sqrt((n - 1) / n * np.sum((theta - theta.mean()) ** 2)))
+
+
 def pixel_accuracy(confusion: np.ndarray) -> float:
     cm = np.asarray(confusion, dtype=np.float64)
     total = cm.sum()

@@ -18,6 +18,7 @@ PURPOSES = {
     "bootstrap": 5,
     "acquisition": 6,
     "value": 7,
+    "evaluation": 8,
 }
 
 

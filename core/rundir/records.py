@@ -46,6 +46,9 @@ class MissionRecord(Mapping[str, Any]):
     #: What labelling the pool after this mission cost, in ``missions.annotation_cost``'s
     #: unit; left out with the default cost (1 per cell: then it is ``labelled_images``).
     annotation_cost: float | None = None
+    #: With ``evaluation.sample`` < 1: the cells mIoU was measured on (``cells`` of
+    #: ``of``) and ``miou_bound``, the bound on its error against the full map.
+    evaluation_sample: dict[str, Any] | None = None
     #: Seconds per phase: fly, train, refit, evaluate.
     seconds: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -115,6 +118,7 @@ _TYPES = {
     "alpha": "a number",
     "beta": "a number",
     "annotation_cost": "a number",
+    "evaluation_sample": "an object",
     "start": "a cell",
     "iou": "an object",
     "pool_class_pixels": "an object",
