@@ -18,8 +18,9 @@ in its own subprocess (see ``VARIANTS``):
   calibration map's cells before mission 1, then frozen (``freeze:
   encoder``): fits train the head only;
 * ``finetuned``: the same pretraining, then every layer trains;
-* ``sampled``: not a segmenter variant but an evaluation one: mIoU on the fixed
-  quarter of the cells ``evaluation.sample: 0.25`` draws (issue 28). Its models
+* ``sampled``, ``sampled10``: not segmenter variants but evaluation ones: mIoU on
+  the fixed quarter (a tenth) of the cells ``evaluation.sample: 0.25`` (``0.1``)
+  draws (issue 28). Their models
   and flights are the default's (the evaluation feeds nothing back), so
   ``miou_error`` (its mIoU minus the default's, the full map's) is the error of
   the subsample, set beside the bound the record carries (``miou_bound``).
@@ -57,6 +58,7 @@ VARIANTS: dict[str, list[str]] = {
     ],
     "finetuned": ["segmenter.params.pretrain_objective=contrastive"],
     "sampled": ["evaluation.sample=0.25"],
+    "sampled10": ["evaluation.sample=0.1"],
 }
 #: The baseline variant of ``cycle_vs_default``.
 BASELINE = "default"
