@@ -19,6 +19,7 @@ PURPOSES = {
     "acquisition": 6,
     "value": 7,
     "embedder": 8,
+    "evaluation": 9,
 }
 
 
