@@ -369,6 +369,11 @@ class MissionMemory:
     observation wins. ``gradient``: ``(rows, cols, 2)``, the heatmap's mean
     gradient ``(d_row, d_col)`` observed there (NaN where never observed).
     ``mission``: the mission that made the observation, 0 where none did.
+    ``overview``: the coarse value of each cell seen from altitude before this
+    mission (``missions.overview``), in threshold units of the overview's own
+    quantiles (0 is its lower, 1 its upper quantile of ``evaluation.quantiles``),
+    NaN where the pass did not see; ``None`` without an overview. It is
+    recomputed for every mission with the current model and not stored.
 
     The pipeline keeps it in its mission state (``novelmap.mission.base.MissionState``):
     every scored observation of a mission is remembered (an observation
@@ -386,8 +391,10 @@ class MissionMemory:
     novelty: np.ndarray
     gradient: np.ndarray
     mission: np.ndarray
+    overview: np.ndarray | None = None
 
-    #: The arrays, in the order of the fields (the keys of ``memory.npz``).
+    #: The arrays, in the order of the fields (the keys of ``memory.npz``);
+    #: ``overview`` is optional and comes after them.
     FIELDS = ("annotated", "novelty", "gradient", "mission")
 
     @classmethod
@@ -421,25 +428,46 @@ class MissionMemory:
                 return f"{name}: expected an array of shape {want}, got {got}"
             if a.dtype.kind not in kinds:
                 return f"{name}: unexpected dtype {a.dtype}"
+        if self.overview is not None:
+            o = self.overview
+            if not isinstance(o, np.ndarray) or o.shape != shape or o.dtype.kind != "f":
+                got = tuple(o.shape) if isinstance(o, np.ndarray) else type(o).__name__
+                return f"overview: expected a float array of shape {shape}, got {got}"
+            if np.isinf(o).any():
+                return "overview: infinite values"
         if (self.mission < 0).any():
             return "mission: negative mission numbers"
         if np.isinf(self.novelty).any():
             return "novelty: infinite values"
         return None
 
-    def copy(self, *, annotated: np.ndarray | None = None, readonly: bool = False) -> MissionMemory:
-        """A deep copy (with ``annotated`` replaced where given), optionally read-only."""
+    def copy(
+        self,
+        *,
+        annotated: np.ndarray | None = None,
+        overview: np.ndarray | None = None,
+        readonly: bool = False,
+    ) -> MissionMemory:
+        """A deep copy (with ``annotated`` and ``overview`` replaced where given),
+        optionally read-only."""
         arrays = {name: np.array(getattr(self, name)) for name in self.FIELDS}
         if annotated is not None:
             arrays["annotated"] = np.array(annotated, dtype=bool)
+        kept = self.overview if overview is None else overview
+        if kept is not None:
+            arrays["overview"] = np.array(kept, dtype=np.float64)
         if readonly:
             for a in arrays.values():
                 a.setflags(write=False)
         return MissionMemory(**arrays)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The four arrays by field name, for ``numpy.savez``."""
-        return {name: getattr(self, name) for name in self.FIELDS}
+        """The arrays by field name, for ``numpy.savez``: the four, and ``overview``
+        where there is one."""
+        out = {name: getattr(self, name) for name in self.FIELDS}
+        if self.overview is not None:
+            out["overview"] = self.overview
+        return out
 
     #: ``threshold_units(novelty, (alpha, beta))``: ``(D - alpha) / (beta - alpha)``,
     #: with ``beta == alpha`` the scale taken as 1 (so ``D - alpha``). The one

@@ -117,7 +117,7 @@ def test_every_builtin_plugin_is_checked():
         "world": {"synthetic", "rit18", "orthomosaic"},
         "segmenter": {"fcn"},
         "novelty": {"knn", "flow", "softmax", "random", "mc_dropout"},
-        "planner": {"ipp", "big_lawnmower", "small_lawnmower", "random_walk", "oracle"},
+        "planner": {"ipp", "big_lawnmower", "small_lawnmower", "random_walk", "oracle", "tour"},
         "acquisition": {
             "novelty_diversity",
             "random",

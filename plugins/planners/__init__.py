@@ -1,6 +1,6 @@
 """novelmap built-in plugin: planners.
 
-Five online planners, all under the same energy rules (``energy.py``) and
+Six online planners, all under the same energy rules (``energy.py``) and
 mission bookkeeping (``base.py``):
 
 * ``ipp`` - the potential-field informative path planner (``ipp.py``);
@@ -8,5 +8,7 @@ mission bookkeeping (``base.py``):
 * ``small_lawnmower`` - the largest sweep around home one mission affords
   (also the bootstrap planner of the first mission);
 * ``random_walk`` - random moves to unvisited neighbours;
-* ``oracle`` - greedy collector that knows every cell's novelty.
+* ``oracle`` - greedy collector that knows every cell's novelty;
+* ``tour`` - an orienteering tour on what the drone knows, solved with PyVRP
+  (``tour.py``, ``tour_solver.py``).
 """

@@ -1,4 +1,4 @@
-"""Hook implementations of the planners plugin: registers the five built-in planners."""
+"""Hook implementations of the planners plugin: registers the six built-in planners."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from novelmap_planners.ipp import IPPPlanner
 from novelmap_planners.oracle import OraclePlanner
 from novelmap_planners.random_walk import RandomWalkPlanner
 from novelmap_planners.small_lawnmower import SmallLawnmowerPlanner
+from novelmap_planners.tour import TourPlanner
 
 
 @hookimpl
@@ -36,4 +37,9 @@ def novelmap_register_planners(register) -> None:
         "oracle",
         OraclePlanner,
         description="greedy novelty collector that knows every cell's novelty (the ceiling)",
+    )
+    register(
+        "tour",
+        TourPlanner,
+        description="orienteering tour home through the cells worth most, solved again as it learns",
     )
