@@ -112,6 +112,31 @@ class AnnotationCostConfig(_Strict):
         return self.per_boundary_px == 0
 
 
+class OverviewConfig(_Strict):
+    """A pass at altitude before the low flight, paid from the same battery
+    (``novelmap.mission.overview``)."""
+
+    altitude: int = Field(
+        ...,
+        ge=2,
+        le=64,
+        description="footprint side in cells, 2 to 64: each image covers altitude x altitude "
+        "cells at 1/altitude of the resolution",
+    )
+    when: Literal["first", "every"] = Field(
+        "first",
+        description="'first': one pass in mission 1, its images rescored by every new model; "
+        "'every': a pass at the start of every mission",
+    )
+    energy: int | None = Field(
+        None,
+        ge=1,
+        le=100_000,
+        description="most moves the pass may spend, climb and descent included, 1 to 100000 "
+        "(default: half of missions.energy)",
+    )
+
+
 class MissionsConfig(_Strict):
     count: int = Field(
         5, ge=1, le=1000, description="number of missions (fly, annotate, retrain), 1 to 1000"
@@ -174,6 +199,31 @@ class MissionsConfig(_Strict):
         "such as random_pool and, without a budget, the ceiling)",
     )
 
+    overview: OverviewConfig | None = Field(
+        None,
+        description="a pass at altitude before the low flight, from the same battery: "
+        "{altitude: k, when: first|every, energy: moves}; default: none",
+    )
+
+    @field_validator("overview")
+    @classmethod
+    def _check_overview(cls, value: OverviewConfig | None, info: ValidationInfo) -> Any:
+        if value is None or "energy" not in info.data:
+            return value
+        energy = info.data["energy"]
+        spend = overview_energy_cap(value, energy)
+        if spend >= energy:
+            raise ValueError(
+                f"energy {spend} leaves nothing of missions.energy {energy} for the low flight"
+            )
+        climb = value.altitude - 1
+        if spend < climb:
+            raise ValueError(
+                f"energy {spend} does not pay the climb and descent to altitude "
+                f"{value.altitude} ({climb} moves)"
+            )
+        return value
+
     @field_validator("start", mode="before")
     @classmethod
     def _check_start(cls, value: Any) -> Any:
@@ -221,6 +271,11 @@ class MissionsConfig(_Strict):
         return Grid.for_map(
             height, width, cell_size=self.cell_size, border=self.border, margin=self.margin
         )
+
+
+def overview_energy_cap(overview: OverviewConfig, energy: int) -> int:
+    """The most moves a pass at altitude may spend: its ``energy``, else half the mission's."""
+    return overview.energy if overview.energy is not None else energy // 2
 
 
 class EvaluationConfig(_Strict):

@@ -206,8 +206,17 @@ def _field_at(model: type[BaseModel], loc: tuple) -> tuple[type[BaseModel] | Non
         if info is None:
             return (current if i == len(loc) - 1 else None), None
         if i < len(loc) - 1:
-            current = info.annotation
+            current = _optional_model(info.annotation)
     return current, info
+
+
+def _optional_model(annotation: Any) -> Any:
+    """``M`` for an ``M | None`` section (``missions.overview``), else ``annotation``."""
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        models = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(models) == 1:
+            return models[0]
+    return annotation
 
 
 def _bounds(info) -> str:

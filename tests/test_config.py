@@ -38,7 +38,7 @@ BAD = [
     (
         {"missions": {"bootstrap_planner": "lawnmower"}},
         "missions.bootstrap_planner: unknown planner plugin 'lawnmower'; did you mean "
-        "'big_lawnmower'? (registered: big_lawnmower, ipp, oracle, random_walk, small_lawnmower)",
+        "'big_lawnmower'? (registered: big_lawnmower, ipp, oracle, random_walk, small_lawnmower, tour)",
     ),
 ]
 

@@ -30,7 +30,17 @@ def _step_modules():
 
 def test_the_steps_are_the_ones_the_architecture_names():
     names = {path.stem for path, _ in _step_modules()}
-    steps = {"plan", "fly", "select", "learn", "calibrate", "evaluate", "commit", "restore"}
+    steps = {
+        "overview",
+        "plan",
+        "fly",
+        "select",
+        "learn",
+        "calibrate",
+        "evaluate",
+        "commit",
+        "restore",
+    }
     assert names == steps | {"base", "build", "run"}
 
 

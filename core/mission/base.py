@@ -88,6 +88,9 @@ class MissionState:
     ``memory``: what the drone observed (``annotated`` is not kept here: it is
     the pool, see :meth:`mission_memory`). ``pretrain_pending``: the
     segmenter's ``pretrain`` has yet to run (before mission 1's first fit).
+    ``overview``: the coarse map of the pass at altitude for the coming low
+    flight (``mission.overview``), None without one; planners get it as
+    ``MissionMemory.overview``.
     """
 
     memory: MissionMemory
@@ -95,6 +98,7 @@ class MissionState:
     thresholds: tuple[float, float] | None = None
     cell_novelty: np.ndarray | None = None
     pretrain_pending: bool = False
+    overview: np.ndarray | None = None
 
     def replace(self, **changes: Any) -> MissionState:
         return dataclasses.replace(self, **changes)
@@ -107,8 +111,9 @@ class MissionState:
         return mask
 
     def mission_memory(self) -> MissionMemory:
-        """A read-only copy of the memory, the pool's cells as ``annotated``: what planners get."""
-        return self.memory.copy(annotated=self.annotated(), readonly=True)
+        """A read-only copy of the memory, the pool's cells as ``annotated`` and the
+        overview's coarse map as ``overview``: what planners get."""
+        return self.memory.copy(annotated=self.annotated(), overview=self.overview, readonly=True)
 
     def with_pool(self, cells: Sequence[Cell]) -> MissionState:
         """The state with ``cells`` added to the end of the pool."""
@@ -144,6 +149,17 @@ class MissionState:
             memory.gradient[cell] = (np.nan, np.nan) if g is None else (float(g[0]), float(g[1]))
             memory.mission[cell] = mission
         return self.replace(memory=memory)
+
+
+@dataclass(frozen=True)
+class OverviewPass:
+    """A pass at altitude (``mission.overview``): the blocks imaged in order (block
+    coordinates: the grid cut into ``altitude x altitude`` cells), the moves it spent,
+    climb and descent included, and the altitude."""
+
+    blocks: tuple[Cell, ...]
+    energy: int
+    altitude: int
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ import numpy as np
 from novelmap.geo.geo_output import write_mission_geodata
 from novelmap.interfaces import Cell, LabelledPool
 from novelmap.mission.annotation import labelling_costs
-from novelmap.mission.base import Components, Learned, MissionPlan, MissionState
+from novelmap.mission.base import Components, Learned, MissionPlan, MissionState, OverviewPass
 from novelmap.plugin_checks import guard
 from novelmap.rundir.records import MissionRecord
 from novelmap.rundir.results import (
@@ -33,9 +33,11 @@ def mission_record(
     pool: LabelledPool,
     learned: Learned,
     seconds_fly: float,
+    overview: OverviewPass | None = None,
 ) -> MissionRecord:
     """The record of a mission: ``state`` is the state after it (pool, thresholds),
-    ``flown`` its path, the cells annotated and the flown cells already in the pool."""
+    ``flown`` its path, the cells annotated and the flown cells already in the pool,
+    ``overview`` the pass at altitude it flew first (None: none)."""
     path, collected, revisited = flown
     world = parts.world
     assert learned.evaluation is not None, "a committed mission is evaluated"
@@ -73,6 +75,8 @@ def mission_record(
         beta=float(beta),
         calibration=learned.calibration,
         annotation_cost=spent,
+        overview_energy=None if overview is None else overview.energy,
+        overview_images=None if overview is None else len(overview.blocks),
         seconds=seconds,
     )
 

@@ -16,6 +16,7 @@ from novelmap.mission.build import build_components, initial_state
 from novelmap.mission.commit import commit_mission, mission_record
 from novelmap.mission.fly import fly_survey
 from novelmap.mission.learn import learn
+from novelmap.mission.overview import before_flight
 from novelmap.mission.plan import plan_mission
 from novelmap.mission.restore import restore_run
 from novelmap.mission.select import labelled_pool, new_cells
@@ -45,9 +46,11 @@ class RunResult:
 def run_mission(
     parts: Components, state: MissionState, store: RunStore, events: MissionEvents, mission: int
 ) -> tuple[MissionState, MissionRecord]:
-    """One mission on the survey, every step in turn: plan, fly, select, learn
-    (calibrate and evaluate within), commit. The state after it and its record."""
-    plan = plan_mission(parts, state, mission)
+    """One mission on the survey, every step in turn: the overview at altitude (where
+    configured), plan, fly, select, learn (calibrate and evaluate within), commit.
+    The state after it and its record."""
+    state, overview, energy = before_flight(parts, state, mission)
+    plan = plan_mission(parts, state, mission, energy=energy)
     events.mission(mission, plan.planner_name)
     path, state, seconds_fly = fly_survey(parts, state, plan, events)
     revisited = len(set(path) & set(state.pool_cells))
@@ -56,7 +59,7 @@ def run_mission(
     pool = labelled_pool(parts, state)
     state, learned = learn(parts, state, mission, pool, events.phase, events.epoch, evaluate=True)
     record = mission_record(
-        parts, state, plan, (path, collected, revisited), pool, learned, seconds_fly
+        parts, state, plan, (path, collected, revisited), pool, learned, seconds_fly, overview
     )
     commit_mission(parts, state, store, record, (path, collected), learned)
     return state, record

@@ -46,6 +46,11 @@ class MissionRecord(Mapping[str, Any]):
     #: What labelling the pool after this mission cost, in ``missions.annotation_cost``'s
     #: unit; left out with the default cost (1 per cell: then it is ``labelled_images``).
     annotation_cost: float | None = None
+    #: Moves the pass at altitude spent before the low flight (``missions.overview``),
+    #: climb and descent included; left out in a mission that flew none.
+    overview_energy: int | None = None
+    #: Images the pass at altitude took (never annotated, never labels).
+    overview_images: int | None = None
     #: Seconds per phase: fly, train, refit, evaluate.
     seconds: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -115,6 +120,8 @@ _TYPES = {
     "alpha": "a number",
     "beta": "a number",
     "annotation_cost": "a number",
+    "overview_energy": "an integer",
+    "overview_images": "an integer",
     "start": "a cell",
     "iou": "an object",
     "pool_class_pixels": "an object",

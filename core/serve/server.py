@@ -135,6 +135,11 @@ def prepare(
 
     registry = registry or get_registry()
     cfg = load_config(config, overrides, registry)
+    if cfg.missions.overview is not None:
+        raise UserError(
+            "missions.overview: the planner service flies at one altitude only; "
+            "leave the overview out of a config for `novelmap serve`"
+        )
     plan = preflight(cfg, registry)
     root = Path(state) if state is not None else Path(default_state_dir(cfg.output.dir))
     store = StateStore(root)

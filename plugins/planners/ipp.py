@@ -86,6 +86,13 @@ the forward penalty's trigger, the routes of step 4):
   a mission left behind beyond ground already collected is worth
   ``(D(t) - c) / memory_travel_cost`` extra moves of approach.
 
+* ``memory_overview``: with a pass at altitude (``missions.overview``) the
+  memory carries each cell's coarse value (``MissionMemory.overview``, threshold
+  units of the overview's own quantiles); a cell the pass saw starts from it
+  instead of ``c``, unless the memory's prior raised the cell (a
+  full-resolution reading outweighs a blurred one) or the cell is annotated.
+  Without an overview nothing changes.
+
 The prior shapes preferences only: every move is still an affordable
 neighbour (the route is to a reachable cell, so every step of it is
 affordable), and the way home is unchanged. The visited penalty raises
@@ -291,6 +298,16 @@ def memory_prior(memory: MissionMemory, mission: int, initial: float, decay: flo
     return prior
 
 
+def overview_prior(prior: np.ndarray, memory: MissionMemory, initial: float) -> np.ndarray:
+    """``prior`` with the overview's coarse value (``memory.overview``, threshold units)
+    on the cells the pass saw, where the memory did not raise the cell above ``initial``
+    (a full-resolution reading of a novel cell outweighs a blurred one); annotated
+    cells keep theirs (the model trained on them)."""
+    overview = np.asarray(memory.overview, dtype=np.float64)
+    use = np.isfinite(overview) & ~(prior > initial) & ~np.asarray(memory.annotated, dtype=bool)
+    return np.where(use, overview, prior)
+
+
 def lowest(phi_hat: np.ndarray, candidates: Sequence[Cell], rng: np.random.Generator) -> Cell:
     """The candidate of lowest ``phi_hat``; exact-ish ties are broken by ``rng``."""
     values = np.array([phi_hat[c] for c in candidates])
@@ -338,6 +355,11 @@ class IPPParams(BaseModel):
         True,
         description="unseen cells start above initial_novelty where earlier missions saw them "
         "novel (not annotated) or a novel cell's gradient pointed at them",
+    )
+    memory_overview: bool = Field(
+        True,
+        description="unseen cells start from the overview's coarse value where the pass at "
+        "altitude saw them (missions.overview), unless the memory raised them",
     )
     memory_decay: float = Field(
         0.5,
@@ -401,6 +423,8 @@ class IPPPlanner(Configurable, GridPlanner):
             )
         else:
             self.prior_ = np.full(shape, float(self.initial_novelty))
+        if self.memory_overview and memory is not None and memory.overview is not None:
+            self.prior_ = overview_prior(self.prior_, memory, float(self.initial_novelty))
         self.novelty_ = self.prior_.copy()
         # The cells the prior raised, for the boxed-in choice (module docstring).
         rows, cols = np.nonzero(self.prior_ > float(self.initial_novelty))
