@@ -182,5 +182,5 @@ def test_the_planner_service_refuses_an_overview_before_writing(tmp_path):
     from novelmap.serve.server import prepare
 
     with pytest.raises(UserError, match="missions.overview: the planner service flies at one"):
-        prepare(OVERVIEW, state=tmp_path / "state")
+        prepare({**OVERVIEW, "planner": {"name": "tour"}}, state=tmp_path / "state")
     assert not (tmp_path / "state").exists()
