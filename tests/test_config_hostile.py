@@ -300,7 +300,7 @@ BAD = [
         "long-plugin-name",
         f"planner:\n  name: {LONG}\n",
         "planner.name: unknown planner plugin '" + "x" * 79 + "…' "
-        "(registered: big_lawnmower, ipp, oracle, random_walk, small_lawnmower)",
+        "(registered: big_lawnmower, ipp, oracle, random_walk, small_lawnmower, tour)",
     ),
     (
         "long-list",

@@ -343,6 +343,7 @@ EXAMPLE_COUNTS = {
     "ablation": 40,
     "ablation-3seeds": 24,
     "budget": 25,
+    "global": 21,
     "default-5seeds": 5,
     "dubai-diagnosis": 18,
     "dubai-memory": 51,

@@ -13,7 +13,7 @@ from novelmap import hookspecs
 from novelmap.interfaces import Planner
 from novelmap.registry import Registry
 
-NAMES = ["big_lawnmower", "ipp", "oracle", "random_walk", "small_lawnmower"]
+NAMES = ["big_lawnmower", "ipp", "oracle", "random_walk", "small_lawnmower", "tour"]
 
 
 @pytest.fixture(scope="module")
