@@ -436,3 +436,17 @@ def test_a_matrix_under_way_names_ten_runs_left_out_and_counts_the_rest(matrix_d
     [line] = [x for x in text.splitlines() if x.startswith("Left out, not complete")]
     assert line.startswith("Left out, not complete (25): planner.name=ipp__seed=0, ")
     assert f"seed={MAX_LISTED - 1}, and 15 more" in line and f"seed={MAX_LISTED}," not in line
+
+
+def test_an_arm_with_an_overview_pairs_with_the_oracle_flying_the_same_battery():
+    from types import SimpleNamespace
+
+    from novelmap.config import load_config
+    from novelmap.experiments.summary import _config_without_planner
+
+    def key(*overrides):
+        return _config_without_planner(SimpleNamespace(config=load_config({}, overrides).to_dict()))
+
+    oracle = key("planner.name=oracle")
+    assert key("planner.name=tour", "missions.overview={altitude: 12}") == oracle
+    assert key("planner.name=tour", "missions.energy=50") != oracle

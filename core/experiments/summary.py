@@ -54,8 +54,10 @@ Student-t confidence interval over a method's runs; one run has no interval):
   annotated in mission k (``path.json`` ``collected``), summed over missions.
   **Catch ratio** (vs oracle): a run's share divided by that of the oracle run
   (a planner whose ``role`` is ``"oracle"``)
-  whose config is the same except for the planner (same world, seed,
-  estimator, starts and energy), then mean and interval over the method's
+  whose config is the same except for the planner and ``missions.overview``
+  (same world, seed, estimator, starts and energy: a pass at altitude is part
+  of how a method plans, paid from the battery the oracle flies without
+  one), then mean and interval over the method's
   paired runs (runs paired: how many had such an oracle run with a share above
   0); needs the oracle in the matrix. The goal for ipp is a catch ratio of at
   least 70 % (0.70); the table says whether the mean reaches it.
@@ -517,6 +519,9 @@ def class_balance(records: Sequence[Mapping[str, Any]]) -> tuple[dict[str, float
 
 def _config_without_planner(run: RunData) -> str:
     config = {k: v for k, v in run.config.items() if k not in ("planner", "output")}
+    if isinstance(config.get("missions"), dict):
+        # The pass at altitude is part of how a method plans (module docstring).
+        config["missions"] = {k: v for k, v in config["missions"].items() if k != "overview"}
     return canonical(config)
 
 
