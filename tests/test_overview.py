@@ -3,6 +3,8 @@ hand on small worlds, the config's one-line errors, and a run that flies it, res
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from support_experiments import TINY_PIPELINE as TINY
@@ -20,6 +22,7 @@ from novelmap.mission.overview import (
     block_tour,
     coarse_units,
     heatmap_cells,
+    low_res_view,
 )
 from novelmap.mission.run import run_pipeline
 from novelmap.registry import Registry, make_plugin_manager
@@ -184,3 +187,35 @@ def test_the_planner_service_refuses_an_overview_before_writing(tmp_path):
     with pytest.raises(UserError, match="missions.overview: the planner service flies at one"):
         prepare({**OVERVIEW, "planner": {"name": "tour"}}, state=tmp_path / "state")
     assert not (tmp_path / "state").exists()
+
+
+def test_a_cells_low_resolution_view_by_hand():
+    image = np.arange(16, dtype=np.float32).reshape(4, 4, 1)
+    view = low_res_view(image, 2)[..., 0]
+    # Each 2 x 2 block of pixels becomes its mean, repeated back to 4 x 4.
+    assert view.tolist() == [[2.5, 2.5, 4.5, 4.5], [2.5, 2.5, 4.5, 4.5]] + [
+        [10.5, 10.5, 12.5, 12.5],
+        [10.5, 10.5, 12.5, 12.5],
+    ]
+    # A side of 3 at k = 2 is padded black to 4: the last pixel is averaged with black.
+    assert low_res_view(np.ones((3, 3, 1), np.float32), 2)[..., 0][2].tolist() == [0.5, 0.5, 0.25]
+
+
+def test_with_plan_on_acquisition_the_overview_carries_the_rules_value(tmp_path):
+    config = {
+        **OVERVIEW,
+        "acquisition": {"name": "entropy"},
+        "missions": {**OVERVIEW["missions"], "plan_on": "acquisition", "count": 2},
+    }
+    Seeing.seen.clear()
+    result = run_pipeline(config, out=tmp_path / "run", registry=seeing_registry())
+    [overview] = Seeing.seen
+    pool = {
+        tuple(c)
+        for c in json.loads((result.run_dir / "missions/001/path.json").read_text())["collected"]
+    }
+    north = {(r, c) for r in range(2) for c in range(4)}
+    # Seen and not annotated: the rule's value; annotated: none; the south: unseen.
+    assert all(np.isfinite(overview[c]) for c in north - pool)
+    assert all(np.isnan(overview[c]) for c in pool)
+    assert np.isnan(overview[2:]).all()

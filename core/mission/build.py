@@ -49,11 +49,12 @@ def check_plan_on_acquisition(config: PipelineConfig, planner, tags) -> None:
             "values a batch, not each cell (AcquisitionTags.cell_values is false); choose "
             "entropy, margin, bald or class_balance, or plan_on: novelty"
         )
-    if not plugin_tags(planner).uses_map_novelty:
+    # With a pass at altitude every planner gets the rule's value in the overview's map.
+    if not plugin_tags(planner).uses_map_novelty and config.missions.overview is None:
         problems.append(
             f"missions.plan_on: acquisition: the planner {config.planner.name!r} plans on what "
             "it observes, not on a map of every cell; only such planners (the oracle) can plan "
-            "on the rule's value"
+            "on the rule's value, or any planner on the overview's (missions.overview)"
         )
     if problems:
         raise UserError(*problems)

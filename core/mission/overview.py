@@ -43,12 +43,22 @@ saw; ``None`` without a model (mission 1) or without an overview. It is
 computed at the start of every mission from the model and the config alone,
 so a resumed run computes what the uninterrupted one did.
 
+With ``missions.plan_on: acquisition`` the coarse value is the acquisition
+rule's instead (``AcquisitionRule.cell_values``, a rule that values each
+cell): each seen cell not in the pool as a low-resolution view of its own
+(``low_res_view``: its pixels averaged ``k x k`` at a time and repeated back
+to the cell's size, what its share of the block's image holds), the
+candidates' novelty unknown; the pool's cells are worth nothing (NaN). The
+same quantiles make its threshold units.
+
 The pass's images are never annotated and never candidates: nothing of the
 pass enters the pool, and the mission's record counts its energy and images
 (``overview_energy``, ``overview_images``).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -57,6 +67,7 @@ from novelmap.geo.grid import Grid, manhattan
 from novelmap.interfaces import Cell, MapData
 from novelmap.mission.base import Components, MissionState, OverviewPass
 from novelmap.mission.calibration import novelty_thresholds
+from novelmap.mission.plan import acquisition_values, candidates_from_map
 from novelmap.mission.starts import mission_start
 
 
@@ -138,6 +149,16 @@ def overview_map(parts: Components, state: MissionState, mission: int) -> np.nda
     k = cfg.missions.overview.altitude
     flown = [mission_pass(parts, m) for m in range(1, mission + 1)]
     blocks = list(dict.fromkeys(b for p in flown if p is not None for b in p.blocks))
+    if cfg.missions.plan_on == "acquisition":
+        raw = rule_values(parts, state, blocks, mission)
+    else:
+        raw = novelty_values(parts, blocks, k)
+    return coarse_units(raw, cfg.evaluation.quantiles)
+
+
+def novelty_values(parts: Components, blocks: list[Cell], k: int) -> np.ndarray:
+    """Each seen cell's novelty: the heatmap of its block's image over it (module docstring)."""
+    cfg = parts.config
     raw = np.full(parts.grid.shape, np.nan)
     batch = cfg.evaluation.batch_size
     for i in range(0, len(blocks), batch):
@@ -148,7 +169,47 @@ def overview_map(parts: Components, state: MissionState, mission: int) -> np.nda
             values = heatmap_cells(heat, k)
             for cell in block_cells(block, k, parts.grid.shape):
                 raw[cell] = values[cell[0] - block[0] * k, cell[1] - block[1] * k]
-    return coarse_units(raw, cfg.evaluation.quantiles)
+    return raw
+
+
+def low_res_view(image: np.ndarray, altitude: int) -> np.ndarray:
+    """A cell's image as the pass saw it: the mean of every ``k x k`` pixels, each
+    repeated ``k x k`` times back to the cell's size (a side not divisible by ``k``
+    is padded with black first, then cut)."""
+    k, (h, w, bands) = altitude, image.shape
+    padded = np.zeros((-(-h // k) * k, -(-w // k) * k, bands), dtype=np.float64)
+    padded[:h, :w] = image
+    small = padded.reshape(padded.shape[0] // k, k, padded.shape[1] // k, k, bands).mean(
+        axis=(1, 3)
+    )
+    return np.repeat(np.repeat(small, k, axis=0), k, axis=1)[:h, :w].astype(np.float32)
+
+
+def rule_values(
+    parts: Components, state: MissionState, blocks: list[Cell], mission: int
+) -> np.ndarray:
+    """With ``missions.plan_on: acquisition``: the rule's value of each seen cell not in
+    the pool, on the cells' low-resolution views (``low_res_view``; the pool's cells
+    are worth nothing, NaN)."""
+    k, grid, survey = parts.config.missions.overview.altitude, parts.grid, parts.world.survey
+    annotated = state.annotated()
+    seen = [c for b in blocks for c in block_cells(b, k, grid.shape) if not annotated[c]]
+    raw = np.full(grid.shape, np.nan)
+    if not seen:
+        return raw
+    unknown = np.full(len(seen), np.nan)  # the full-resolution novelty is the oracle's
+    unknown.flags.writeable = False
+    candidates = dataclasses.replace(
+        candidates_from_map(parts, state, seen, mission),
+        novelty=unknown,
+        read_images=lambda cells: np.stack(
+            [low_res_view(grid.cell_image(survey, c), k) for c in cells]
+        ),
+    )
+    values = acquisition_values(parts, candidates, seen, mission)
+    rows, cols = zip(*seen, strict=True)
+    raw[list(rows), list(cols)] = values
+    return raw
 
 
 def coarse_units(raw: np.ndarray, quantiles: tuple[float, float]) -> np.ndarray:

@@ -64,6 +64,15 @@ def planning_map(parts: Components, state: MissionState, mission: int) -> np.nda
     if not cells:
         return values
     candidates = candidates_from_map(parts, state, cells, mission)
+    rows, cols = zip(*cells, strict=True)
+    values[list(rows), list(cols)] = acquisition_values(parts, candidates, cells, mission)
+    return values
+
+
+def acquisition_values(
+    parts: Components, candidates: Candidates, cells: list[Cell], mission: int
+) -> np.ndarray:
+    """The rule's ``cell_values`` of ``candidates`` (``cells``), checked; infinities as NaN."""
     label = parts.label(parts.acquisition)
     with guard(label, "cell_values()"):
         found = np.asarray(
@@ -76,9 +85,7 @@ def planning_map(parts: Components, state: MissionState, mission: int) -> np.nda
         raise PluginError(
             f"cell_values() returned shape {found.shape} for {len(cells)} cells", label
         )
-    rows, cols = zip(*cells, strict=True)
-    values[list(rows), list(cols)] = np.where(np.isinf(found), np.nan, found)
-    return values
+    return np.where(np.isinf(found), np.nan, found)
 
 
 def candidates_from_map(
