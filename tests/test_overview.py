@@ -158,6 +158,7 @@ OVERVIEW = {
 }
 
 
+@pytest.mark.slow  # three runs of two missions: make test-slow and CI
 def test_a_run_with_an_overview_pays_for_it_and_resumes_identically(tmp_path):
     registry = seeing_registry()
     Seeing.seen.clear()

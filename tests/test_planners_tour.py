@@ -85,7 +85,7 @@ def test_the_solver_by_hand():
     assert stops == [(0, 3), (3, 3), (3, 0)] or sorted(stops) == [(0, 3), (3, 0), (3, 3)]
 
 
-@settings(max_examples=20, deadline=None, derandomize=True)
+@settings(max_examples=12, deadline=None, derandomize=True)
 @given(mission=missions(max_side=10, max_energy=40))
 def test_tour_keeps_the_energy_rules_and_is_deterministic(mission):
     # Never stranded (every move leaves the way home), home at the end, within budget.

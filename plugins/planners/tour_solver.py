@@ -93,8 +93,8 @@ def solve_tour(
     if budget < abs(start[0] - end[0]) + abs(start[1] - end[1]):
         raise ValueError(f"budget {budget} cannot reach {tuple(end)} from {tuple(start)}")
     stops = candidate_stops(values, start, end, budget, max_stops)
-    if not stops:
-        return Tour([], time.perf_counter() - t0)
+    if len(stops) <= 1:  # nothing to choose: every candidate is reachable on its own
+        return Tour(stops, time.perf_counter() - t0)
     points = np.array([start, end, *stops], dtype=np.int64)
     distances = np.abs(points[:, None, :] - points[None, :, :]).sum(axis=2)
     top = max(float(values[s]) for s in stops)
