@@ -96,6 +96,9 @@ class MissionState:
     segmenter's ``pretrain`` has yet to run (before mission 1's first fit).
     ``embedder_pending``: the frozen embedder has yet to be fitted (on the
     first labelled pool).
+    ``overview``: the coarse map of the pass at altitude for the coming low
+    flight (``mission.overview``), None without one; planners get it as
+    ``MissionMemory.overview``.
     """
 
     memory: MissionMemory
@@ -104,6 +107,7 @@ class MissionState:
     cell_novelty: np.ndarray | None = None
     pretrain_pending: bool = False
     embedder_pending: bool = False
+    overview: np.ndarray | None = None
 
     def replace(self, **changes: Any) -> MissionState:
         return dataclasses.replace(self, **changes)
@@ -116,8 +120,9 @@ class MissionState:
         return mask
 
     def mission_memory(self) -> MissionMemory:
-        """A read-only copy of the memory, the pool's cells as ``annotated``: what planners get."""
-        return self.memory.copy(annotated=self.annotated(), readonly=True)
+        """A read-only copy of the memory, the pool's cells as ``annotated`` and the
+        overview's coarse map as ``overview``: what planners get."""
+        return self.memory.copy(annotated=self.annotated(), overview=self.overview, readonly=True)
 
     def with_pool(self, cells: Sequence[Cell]) -> MissionState:
         """The state with ``cells`` added to the end of the pool."""
@@ -153,6 +158,17 @@ class MissionState:
             memory.gradient[cell] = (np.nan, np.nan) if g is None else (float(g[0]), float(g[1]))
             memory.mission[cell] = mission
         return self.replace(memory=memory)
+
+
+@dataclass(frozen=True)
+class OverviewPass:
+    """A pass at altitude (``mission.overview``): the blocks imaged in order (block
+    coordinates: the grid cut into ``altitude x altitude`` cells), the moves it spent,
+    climb and descent included, and the altitude."""
+
+    blocks: tuple[Cell, ...]
+    energy: int
+    altitude: int
 
 
 @dataclass(frozen=True)

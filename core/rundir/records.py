@@ -49,6 +49,11 @@ class MissionRecord(Mapping[str, Any]):
     #: With ``evaluation.sample`` < 1: the cells mIoU was measured on (``cells`` of
     #: ``of``) and ``miou_bound``, the bound on its error against the full map.
     evaluation_sample: dict[str, Any] | None = None
+    #: Moves the pass at altitude spent before the low flight (``missions.overview``),
+    #: climb and descent included; left out in a mission that flew none.
+    overview_energy: int | None = None
+    #: Images the pass at altitude took (never annotated, never labels).
+    overview_images: int | None = None
     #: Seconds per phase: fly, train, refit, evaluate.
     seconds: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -119,6 +124,8 @@ _TYPES = {
     "beta": "a number",
     "annotation_cost": "a number",
     "evaluation_sample": "an object",
+    "overview_energy": "an integer",
+    "overview_images": "an integer",
     "start": "a cell",
     "iou": "an object",
     "pool_class_pixels": "an object",
