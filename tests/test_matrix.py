@@ -383,10 +383,6 @@ EXAMPLE_OUTPUTS = {
     "labels-core-dubai4": "runs/labels-dubai4",
     "labels-core-dubai5": "runs/labels-dubai5",
     "labels-oracle": "runs/labels",
-    # Each Dubai world's ceiling alone, into its full matrix's directory.
-    "labels-ceiling-dubai1": "runs/labels-dubai1",
-    "labels-ceiling-dubai4": "runs/labels-dubai4",
-    "labels-ceiling-dubai5": "runs/labels-dubai5",
 }
 
 
@@ -412,7 +408,9 @@ def test_the_core_labels_runs_are_runs_of_the_full_matrix(part, world, runs):
     # The same base and settings and a subset of the assignments: the same run names
     # and config hashes, so either matrix resumes the other's runs.
     core, full = (load_matrix(EXAMPLES / f"labels{kind}{world}.yaml") for kind in (part, ""))
-    assert core.base == full.base and core.output == full.output
+    assert core.base == full.base
+    # The core arms write into the full matrix's directory; a ceiling into one of its own.
+    assert (core.output == full.output) == (part != "-ceiling")
     key = lambda a: json.dumps(a, sort_keys=True)  # noqa: E731
     assignments = {key(a) for a in expand(core)}
     assert len(assignments) == runs and assignments <= {key(a) for a in expand(full)}

@@ -1,9 +1,10 @@
 # Labels that count (issue 23): the ceiling of Dubai tile 1 alone, seed 0. Named and
-# hashed exactly as the ceiling row of labels-dubai1.yaml and written into the same
-# directory, so that its summary holds the ceiling.
+# hashed exactly as the ceiling row of labels-dubai1.yaml, in a directory of its own
+# (the core matrix owns runs/labels-dubai1): a run directory copied between the two
+# is a complete run of either.
 #
 #   novelmap matrix examples/matrices/labels-ceiling-dubai1.yaml --workers 1 --resume
-#   novelmap summarize runs/labels-dubai1
+#   novelmap summarize runs/labels-ceiling-dubai1
 description: >-
   The ceiling (every survey cell labelled, one mission), seed 0, Dubai tile 1.
 base: ../dubai/tile.yaml
@@ -36,4 +37,4 @@ include:
     acquisition.name: novelty_diversity
     missions.annotation_budget: null
     missions.count: 1
-output: runs/labels-dubai1
+output: runs/labels-ceiling-dubai1

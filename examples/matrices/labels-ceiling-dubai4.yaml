@@ -1,9 +1,10 @@
 # Labels that count (issue 23): the ceiling of Dubai tile 4 alone, seed 0. Named and
-# hashed exactly as the ceiling row of labels-dubai4.yaml and written into the same
-# directory, so that its summary holds the ceiling.
+# hashed exactly as the ceiling row of labels-dubai4.yaml, in a directory of its own
+# (the core matrix owns runs/labels-dubai4): a run directory copied between the two
+# is a complete run of either.
 #
 #   novelmap matrix examples/matrices/labels-ceiling-dubai4.yaml --workers 1 --resume
-#   novelmap summarize runs/labels-dubai4
+#   novelmap summarize runs/labels-ceiling-dubai4
 description: >-
   The ceiling (every survey cell labelled, one mission), seed 0, Dubai tile 4.
 base: ../dubai/tile.yaml
@@ -36,4 +37,4 @@ include:
     acquisition.name: novelty_diversity
     missions.annotation_budget: null
     missions.count: 1
-output: runs/labels-dubai4
+output: runs/labels-ceiling-dubai4
