@@ -364,6 +364,7 @@ EXAMPLE_COUNTS = {
     "labels-ceiling-dubai4": 1,
     "labels-ceiling-dubai5": 1,
     "labels-frozen-dubai1": 6,
+    "labels-frozen-conv5-dubai1": 6,
     "labels-core": 25,
     "labels-core-dubai1": 25,
     "labels-core-dubai4": 25,
