@@ -5,8 +5,8 @@ import copy
 
 import numpy as np
 import pytest
+from support_experiments import interrupted_run, without_times
 
-from novelmap import hookimpl
 from novelmap.config import load_config
 from novelmap.errors import UserError
 from novelmap.interfaces import Segmenter
@@ -127,17 +127,6 @@ def test_the_embedder_is_fitted_once_and_its_embeddings_stay_while_the_segmenter
     assert parts.estimator.segmenter_ is parts.seen
 
 
-class _Killer:
-    @hookimpl
-    def novelmap_mission_finished(self, record):
-        if record["mission"] == 2:
-            raise KeyboardInterrupt
-
-
-def _without_times(records):
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in records]
-
-
 def test_a_resumed_run_refits_the_same_embedder_and_matches_the_uninterrupted_one(tmp_path):
     config = _config()
     whole = run_pipeline(copy.deepcopy(config), out=tmp_path / "whole")
@@ -146,13 +135,6 @@ def test_a_resumed_run_refits_the_same_embedder_and_matches_the_uninterrupted_on
     # The novelty the planner flew on differs: the frozen copy is not the segmenter.
     assert [r["alpha"] for r in whole.records] != [r["alpha"] for r in other.records]
 
-    registry = get_registry()
-    killer = _Killer()
-    registry.pm.register(killer)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_pipeline(copy.deepcopy(config), out=tmp_path / "run")
-    finally:
-        registry.pm.unregister(killer)
+    interrupted_run(copy.deepcopy(config), tmp_path / "run", after=2)
     resumed = run_pipeline(config, out=tmp_path / "run")
-    assert _without_times(resumed.records) == _without_times(whole.records)
+    assert without_times(resumed.records) == without_times(whole.records)

@@ -33,9 +33,9 @@ import numpy as np
 from novelmap.config import PipelineConfig
 from novelmap.errors import UserError
 from novelmap.geo.grid import Grid
-from novelmap.interfaces import LabelledPool, Segmenter, World, plugin_tags
+from novelmap.interfaces import LabelledPool, plugin_tags
 from novelmap.mission.embedder import FrozenEmbeddings
-from novelmap.mission.learn import pretraining_images
+from novelmap.mission.learn import pretrain_and_fit
 from novelmap.mission.metrics import aupr, auroc, fpr_at_tpr
 from novelmap.mission.scoring import score_map
 from novelmap.mission.seeding import derive_rng, derive_seed
@@ -140,11 +140,24 @@ def evaluate_novelty(
         labels=grid.stack_labels(world.survey, pool_cells, world.ignore_index),
     )
     t0 = time.perf_counter()
-    segmenter = _trained(config.segmenter.params, "segmenter", config, registry, world, grid, pool)
+    models = {"segmenter": config.segmenter.params}
     if config.embedding.source == "frozen":  # as the pipeline does (novelmap.mission.embedder)
-        params = {**config.segmenter.params, **config.embedding.params}
-        embedder = _trained(params, "embedder", config, registry, world, grid, pool)
-        segmenter = FrozenEmbeddings(segmenter, embedder)
+        models["embedder"] = {**config.segmenter.params, **config.embedding.params}
+    built = {k: registry.build("segmenter", config.segmenter.name, p) for k, p in models.items()}
+    for model in built.values():  # refused before any model trains
+        if plugin_tags(model).pretrain_on == "calibration" and world.calibration is None:
+            raise UserError("segmenter: pretraining on the calibration map, but the world has none")
+    cgrid = None
+    if world.calibration is not None:
+        cgrid = Grid.for_map(
+            *world.calibration.shape, cell_size=m.cell_size, border=m.border, margin=m.margin
+        )
+    for purpose, model in built.items():
+        seed = derive_seed(config.seed, 0, purpose)
+        pretrain_and_fit(model, None, world, (grid, cgrid), pool, seed)
+    segmenter = built["segmenter"]
+    if "embedder" in built:
+        segmenter = FrozenEmbeddings(segmenter, built["embedder"])
     train_s = time.perf_counter() - t0
 
     in_pool = np.zeros(grid.shape, dtype=bool)
@@ -286,37 +299,3 @@ def save_report(report: dict[str, Any], out_dir: str | Path) -> Path:
     write_json(out / "novelty_eval.json", json_safe(report))
     write_text(out / "novelty_eval.md", markdown)
     return out
-
-
-def _trained(
-    params: dict[str, Any],
-    purpose: str,
-    config: PipelineConfig,
-    registry: Registry,
-    world: World,
-    grid: Grid,
-    pool: LabelledPool,
-) -> Segmenter:
-    """The config's segmenter plugin built with ``params``, pretrained where they ask
-    and fitted on ``pool``, both with the seed the pipeline derives for ``purpose``."""
-    segmenter = registry.build("segmenter", config.segmenter.name, params)
-    seed = derive_seed(config.seed, 0, purpose)
-    source = plugin_tags(segmenter).pretrain_on
-    if source is not None:  # as the pipeline does before mission 1
-        if source == "calibration" and world.calibration is None:
-            raise UserError("segmenter: pretraining on the calibration map, but the world has none")
-        m = config.missions
-        cgrid = None
-        if world.calibration is not None:
-            cgrid = Grid.for_map(
-                *world.calibration.shape, cell_size=m.cell_size, border=m.border, margin=m.margin
-            )
-        segmenter.pretrain(pretraining_images(source, world, grid, cgrid), seed=seed)
-    segmenter.fit(
-        pool.images,
-        pool.labels,
-        n_classes=world.n_classes,
-        ignore_index=world.ignore_index,
-        seed=seed,
-    )
-    return segmenter

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from novelmap.geo.grid import Grid
-from novelmap.interfaces import LabelledPool, World, plugin_tags
+from novelmap.interfaces import LabelledPool, Segmenter, World, plugin_tags
 from novelmap.mission.base import Components, Epoch, Learned, MissionState, Phase
 from novelmap.mission.calibrate import calibrate
 from novelmap.mission.evaluate import evaluate_segmenter, score_novelty_map, shares_forward_pass
@@ -148,19 +148,38 @@ def fit_embedder(parts: Components, state: MissionState, pool: LabelledPool) -> 
     embedder = parts.embedder
     if not state.embedder_pending or embedder is None:
         return state
-    world, seed = parts.world, derive_seed(parts.config.seed, 0, "embedder")
-    label = parts.label(embedder)
-    source = plugin_tags(embedder).pretrain_on
+    pretrain_and_fit(
+        embedder,
+        parts.label(embedder),
+        parts.world,
+        (parts.grid, parts.calibration_grid),
+        pool,
+        derive_seed(parts.config.seed, 0, "embedder"),
+    )
+    return state.replace(embedder_pending=False)
+
+
+def pretrain_and_fit(
+    model: Segmenter,
+    label: str | None,
+    world: World,
+    grids: tuple[Grid, Grid | None],
+    pool: LabelledPool,
+    seed: int,
+) -> None:
+    """``model``'s ``pretrain`` on the imagery its tags ask for (where they ask), then its
+    ``fit`` on ``pool``, both with ``seed``: the one fit of a model that is not
+    retrained (the frozen embedder; ``novelmap novelty-eval``'s models)."""
+    source = plugin_tags(model).pretrain_on
     if source is not None:
-        images = pretraining_images(source, world, parts.grid, parts.calibration_grid)
+        images = pretraining_images(source, world, *grids)
         with guard(label, "pretrain()"):
-            embedder.pretrain(images, seed=seed)
+            model.pretrain(images, seed=seed)
     with guard(label, "fit()"):
-        embedder.fit(
+        model.fit(
             pool.images,
             pool.labels,
             n_classes=world.n_classes,
             ignore_index=world.ignore_index,
             seed=seed,
         )
-    return state.replace(embedder_pending=False)
